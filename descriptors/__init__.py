@@ -1,0 +1,1 @@
+"""Built-in descriptor plugins of lcdbench (installed as lcdbench.descriptors)."""

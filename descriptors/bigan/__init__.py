@@ -1,0 +1,1 @@
+"""BiGAN descriptors (2D, 3D, Mix) and their training."""

@@ -1,0 +1,91 @@
+"""Descriptor plugins: maps in, (n, dim) float32 features out, and a distance between features."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from abc import ABC, abstractmethod
+from typing import Any, ClassVar
+
+import numpy as np
+
+from .errors import ConfigError, LcdError
+from .maps import INPUTS, MapBatch, MapSpec
+
+
+class Descriptor(ABC):
+    """Base class of descriptor plugins (hloc style: `_init` / `_describe` behind validation).
+
+    Subclasses set `name`, `inputs` (a subset of `top_view`, `voxels`, `points`),
+    `default_conf` (every parameter's one default) and optionally `map_spec`, and implement
+    `_describe`. `distance` defaults to squared Euclidean (eq. 6 of the paper); a descriptor
+    with its own metric overrides `_distance`.
+    """
+
+    name: ClassVar[str] = ""
+    inputs: ClassVar[tuple[str, ...]] = ()
+    default_conf: ClassVar[dict[str, Any]] = {}
+    map_spec: ClassVar[MapSpec] = MapSpec()
+
+    def __init__(self, conf: dict[str, Any] | None = None) -> None:
+        conf = dict(conf or {})
+        unknown = set(conf) - set(self.default_conf)
+        if unknown:
+            raise ConfigError(
+                f"descriptor {self.name!r}: unknown parameter(s) {sorted(unknown)}; "
+                f"known: {sorted(self.default_conf)}"
+            )
+        bad = set(self.inputs) - set(INPUTS)
+        if bad:
+            raise ConfigError(f"descriptor {self.name!r} declares unknown inputs {sorted(bad)}")
+        self.conf = {**self.default_conf, **conf}
+        self._init(self.conf)
+
+    def _init(self, conf: dict[str, Any]) -> None:
+        """Set up models or tables; called once with the resolved conf."""
+
+    @abstractmethod
+    def _describe(self, maps: MapBatch) -> np.ndarray:
+        """Features of every map in the batch, (n, dim)."""
+
+    def describe(self, maps: MapBatch) -> np.ndarray:
+        """Validated features (n, dim) float32 of a batch of maps."""
+        for key in self.inputs:
+            if getattr(maps, key) is None:
+                raise ConfigError(f"descriptor {self.name!r} needs input {key!r}, absent from the maps")
+        n = len(maps)
+        feats = np.asarray(self._describe(maps))
+        if feats.ndim != 2 or feats.shape[0] != n:
+            raise LcdError(f"descriptor {self.name!r} returned shape {feats.shape} for {n} maps")
+        feats = feats.astype(np.float32, copy=False)
+        if not np.isfinite(feats).all():
+            raise LcdError(f"descriptor {self.name!r} returned non-finite features")
+        return feats
+
+    def _distance(self, query: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        q = query.astype(np.float64)
+        r = ref.astype(np.float64)
+        d = (q * q).sum(1)[:, None] + (r * r).sum(1)[None, :] - 2.0 * q @ r.T
+        return np.maximum(d, 0.0)
+
+    def distance(self, query: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        """Distance matrix (n_query, n_ref) float32 between features; lower = more similar."""
+        if query.ndim != 2 or ref.ndim != 2 or query.shape[1] != ref.shape[1]:
+            raise LcdError(f"feature shapes do not match: {query.shape} vs {ref.shape}")
+        d = np.asarray(self._distance(query, ref), dtype=np.float32)
+        if d.shape != (query.shape[0], ref.shape[0]):
+            raise LcdError(f"descriptor {self.name!r} distance has shape {d.shape}")
+        return d
+
+    def param_hash(self) -> str:
+        """Digest of name, conf and map spec: what determines the features (plus weights)."""
+        blob = json.dumps(
+            {"name": self.name, "conf": self.conf, "spec": self.map_spec.to_dict(), "extra": self.identity()},
+            sort_keys=True,
+            default=str,
+        )
+        return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+    def identity(self) -> str:
+        """Anything beyond conf that determines the features (e.g. a weights hash)."""
+        return ""

@@ -1,0 +1,100 @@
+"""Frames, sequences and datasets: what every data loader yields (DESIGN.md, Dataset)."""
+
+from __future__ import annotations
+
+import hashlib
+from abc import ABC, abstractmethod
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One LiDAR scan: points (N, 4) float32 x, y, z, intensity in the sensor frame,
+    the 4x4 sensor-to-world pose and the timestamp in seconds."""
+
+    index: int
+    points: np.ndarray
+    pose: np.ndarray
+    timestamp: float
+
+
+class Sequence(ABC):
+    """An ordered, lazily read run of frames with known sensor-to-world poses."""
+
+    #: Sequence id, e.g. "00".
+    id: str
+
+    @property
+    @abstractmethod
+    def poses(self) -> np.ndarray:
+        """All sensor-to-world poses, (n, 4, 4) float64, without reading any scan."""
+
+    @property
+    @abstractmethod
+    def times(self) -> np.ndarray:
+        """Timestamps in seconds, (n,) float64."""
+
+    @abstractmethod
+    def points(self, i: int) -> np.ndarray:
+        """Scan i as (N, 4) float32 in the sensor frame (non-finite points already dropped)."""
+
+    @abstractmethod
+    def identity(self) -> str:
+        """A string that changes whenever the scans or poses change (used in cache keys)."""
+
+    def __len__(self) -> int:
+        return int(self.poses.shape[0])
+
+    def frame(self, i: int) -> Frame:
+        """Frame i with its points, pose and timestamp."""
+        return Frame(i, self.points(i), self.poses[i], float(self.times[i]))
+
+    def __iter__(self) -> Iterator[Frame]:
+        for i in range(len(self)):
+            yield self.frame(i)
+
+
+class Dataset(ABC):
+    """A dataset plugin: a named source of sequences.
+
+    Built from the `--dataset` spec: `name` or `name:ARG` (e.g. `kitti:/data/kitti/dataset`);
+    ARG reaches the constructor as `arg`.
+    """
+
+    #: Registry name, e.g. "sim" or "kitti".
+    name: str = ""
+
+    def __init__(self, arg: str | None = None) -> None:
+        self.arg = arg
+
+    @abstractmethod
+    def sequences(self) -> list[str]:
+        """The ids of the sequences available."""
+
+    @abstractmethod
+    def open(self, sequence: str) -> Sequence:
+        """Open one sequence lazily; raises DataError naming the file when it cannot."""
+
+    def spec(self) -> str:
+        """The dataset spec that recreates this dataset (`name` or `name:arg`)."""
+        return self.name if self.arg is None else f"{self.name}:{self.arg}"
+
+
+def hash_arrays(*arrays: np.ndarray) -> str:
+    """A short, stable hex digest of arrays' bytes, shapes and dtypes."""
+    h = hashlib.sha256()
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(str((a.shape, a.dtype.str)).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()[:16]
+
+
+def pose_xy_yaw(poses: np.ndarray) -> np.ndarray:
+    """Ground-plane position and heading (n, 3) of sensor-to-world poses (n, 4, 4)."""
+    poses = np.asarray(poses, dtype=np.float64)
+    yaw = np.arctan2(poses[:, 1, 0], poses[:, 0, 0])
+    return np.stack([poses[:, 0, 3], poses[:, 1, 3], yaw], axis=1)

@@ -1,0 +1,58 @@
+"""Matcher plugins: a distance matrix in, one reference and a confidence score per query out."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from .errors import ConfigError, LcdError
+
+
+@dataclass
+class Matches:
+    """Per query: the predicted reference index (-1 when no candidate) and a score
+    (higher = more confident)."""
+
+    pred_ref: np.ndarray
+    score: np.ndarray
+
+
+class Matcher(ABC):
+    """Base class of matchers (`_init` / `_match` behind a validating `match`)."""
+
+    name: ClassVar[str] = ""
+    default_conf: ClassVar[dict[str, Any]] = {}
+
+    def __init__(self, conf: dict[str, Any] | None = None) -> None:
+        conf = dict(conf or {})
+        unknown = set(conf) - set(self.default_conf)
+        if unknown:
+            raise ConfigError(
+                f"matcher {self.name!r}: unknown parameter(s) {sorted(unknown)}; known: {sorted(self.default_conf)}"
+            )
+        self.conf = {**self.default_conf, **conf}
+        self._init(self.conf)
+
+    def _init(self, conf: dict[str, Any]) -> None:
+        """Validate or precompute from the resolved conf."""
+
+    @abstractmethod
+    def _match(self, dist: np.ndarray, allowed: np.ndarray | None) -> Matches:
+        """Match every query row of `dist` (n_query, n_ref), lower = more similar."""
+
+    def match(self, dist: np.ndarray, allowed: np.ndarray | None = None) -> Matches:
+        """Validated matches. `allowed` (n_query, n_ref) bool marks the candidate references
+        of each query (None: all); queries with no candidate get pred_ref -1 and score -inf."""
+        dist = np.asarray(dist)
+        if dist.ndim != 2:
+            raise LcdError(f"distance matrix must be 2-D, got shape {dist.shape}")
+        if allowed is not None and allowed.shape != dist.shape:
+            raise LcdError(f"candidate mask shape {allowed.shape} != distance shape {dist.shape}")
+        m = self._match(dist, allowed)
+        nq = dist.shape[0]
+        if m.pred_ref.shape != (nq,) or m.score.shape != (nq,):
+            raise LcdError(f"matcher {self.name!r} returned wrong shapes")
+        return Matches(m.pred_ref.astype(np.int64), m.score.astype(np.float64))

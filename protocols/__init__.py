@@ -1,0 +1,1 @@
+"""Protocol definitions as TOML files (installed as lcdbench.protocols)."""
