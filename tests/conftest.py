@@ -1,0 +1,28 @@
+"""Shared fixtures: an isolated cache per test session, progress bars off, the KITTI folder."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+KITTI = REPO.parent / "shared" / "kitti"
+
+os.environ.setdefault("LCDBENCH_PROGRESS", "0")
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _isolated_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """Keep every test's map cache out of the user's cache folder."""
+    if "LCDBENCH_CACHE" not in os.environ or os.environ.get("LCDBENCH_TEST_KEEP_CACHE") != "1":
+        os.environ["LCDBENCH_CACHE"] = str(tmp_path_factory.mktemp("cache"))
+
+
+@pytest.fixture
+def kitti_root() -> Path:
+    """The real KITTI test data beside the repository; skips where it is absent."""
+    if not (KITTI / "poses" / "00.txt").exists():
+        pytest.skip("../shared/kitti is not present")
+    return KITTI

@@ -1,0 +1,53 @@
+"""A non-editable wheel carries the protocol files and puts nothing generic at top level."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory: pytest.TempPathFactory) -> zipfile.ZipFile:
+    out = tmp_path_factory.mktemp("wheel")
+    build = tmp_path_factory.mktemp("build")
+    res = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", str(REPO), "--no-deps", "--no-build-isolation", "-q", "-w", str(out)],
+        capture_output=True, text=True, timeout=600, cwd=build,
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    (whl,) = out.glob("lcdbench-*.whl")
+    return zipfile.ZipFile(whl)
+
+
+def test_top_level_is_only_lcdbench(wheel: zipfile.ZipFile) -> None:
+    tops = {n.split("/")[0] for n in wheel.namelist()}
+    tops = {t for t in tops if not t.endswith(".dist-info")}
+    assert tops == {"lcdbench"}, tops
+
+
+def test_protocols_are_package_data(wheel: zipfile.ZipFile) -> None:
+    names = set(wheel.namelist())
+    for p in ("T1_R1", "T10_R1.5", "T0_R0", "revisit"):
+        assert f"lcdbench/protocols/{p}.toml" in names
+    assert "lcdbench/descriptors/__init__.py" in names
+
+
+def test_bundled_weights_are_package_data(wheel: zipfile.ZipFile) -> None:
+    weights = sorted((REPO / "descriptors").rglob("weights/*"))
+    names = set(wheel.namelist())
+    for w in weights:
+        if w.is_file():
+            rel = "lcdbench/descriptors/" + w.relative_to(REPO / "descriptors").as_posix()
+            assert rel in names, rel
+
+
+def test_entry_points_declared(wheel: zipfile.ZipFile) -> None:
+    ep = next(n for n in wheel.namelist() if n.endswith(".dist-info/entry_points.txt"))
+    text = wheel.read(ep).decode()
+    assert "[console_scripts]" in text and "lcdbench = lcdbench.cli:main" in text
