@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import hashlib
-import json
 from abc import ABC, abstractmethod
 from typing import Any, ClassVar
 
 import numpy as np
 
 from .errors import ConfigError, LcdError
+from .hashing import digest
 from .maps import INPUTS, MapBatch, MapSpec
 
 
@@ -79,12 +78,7 @@ class Descriptor(ABC):
 
     def param_hash(self) -> str:
         """Digest of name, conf and map spec: what determines the features (plus weights)."""
-        blob = json.dumps(
-            {"name": self.name, "conf": self.conf, "spec": self.map_spec.to_dict(), "extra": self.identity()},
-            sort_keys=True,
-            default=str,
-        )
-        return hashlib.sha256(blob.encode()).hexdigest()[:12]
+        return digest({"name": self.name, "conf": self.conf, "spec": self.map_spec.to_dict(), "extra": self.identity()})
 
     def identity(self) -> str:
         """Anything beyond conf that determines the features (e.g. a weights hash)."""

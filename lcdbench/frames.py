@@ -66,6 +66,8 @@ class Dataset(ABC):
 
     #: Registry name, e.g. "sim" or "kitti".
     name: str = ""
+    #: True for simulated data: every table and figure made from it says SIMULATED.
+    simulated: bool = False
 
     def __init__(self, arg: str | None = None) -> None:
         self.arg = arg
@@ -81,6 +83,31 @@ class Dataset(ABC):
     def spec(self) -> str:
         """The dataset spec that recreates this dataset (`name` or `name:arg`)."""
         return self.name if self.arg is None else f"{self.name}:{self.arg}"
+
+
+class HeadSequence(Sequence):
+    """The first `n` frames of another sequence (quick runs and tests)."""
+
+    def __init__(self, base: Sequence, n: int) -> None:
+        self.base = base
+        self.n = min(int(n), len(base))
+        self.id = base.id
+
+    @property
+    def poses(self) -> np.ndarray:
+        return self.base.poses[: self.n]
+
+    @property
+    def times(self) -> np.ndarray:
+        return self.base.times[: self.n]
+
+    def points(self, i: int) -> np.ndarray:
+        if not 0 <= i < self.n:
+            raise IndexError(i)
+        return self.base.points(i)
+
+    def identity(self) -> str:
+        return f"{self.base.identity()}[:{self.n}]"
 
 
 def hash_arrays(*arrays: np.ndarray) -> str:

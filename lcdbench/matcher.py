@@ -9,6 +9,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from .errors import ConfigError, LcdError
+from .hashing import digest
 
 
 @dataclass
@@ -38,6 +39,10 @@ class Matcher(ABC):
 
     def _init(self, conf: dict[str, Any]) -> None:
         """Validate or precompute from the resolved conf."""
+
+    def param_hash(self) -> str:
+        """Digest of name and conf."""
+        return digest({"name": self.name, "conf": self.conf})
 
     @abstractmethod
     def _match(self, dist: np.ndarray, allowed: np.ndarray | None) -> Matches:

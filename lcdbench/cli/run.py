@@ -5,17 +5,35 @@ from __future__ import annotations
 import click
 
 from .. import defaults
-from ._common import dataset_option, not_implemented
+from ._common import dataset_option
 
 
 @click.command("run")
 @click.option("--descriptor", "-d", required=True, help="Descriptor plugin name (see `lcdbench list`).")
-@click.option("--protocol", "-p", required=True, help="Protocol name (T{t}_R{r}, revisit, ...) or .toml path.")
+@click.option("--protocol", "-p", required=True, help="Protocol name (T{t}_R{r}, T0_R0, revisit, revisit_d3, ...) or a .toml path.")
 @dataset_option
 @click.option("--sequence", "-s", "sequences", multiple=True, help="Sequence id (repeatable); default: the protocol's test sequences.")
-@click.option("--matcher", "-m", default=defaults.MATCHER, show_default=True, help="Matcher plugin name.")
+@click.option("--matcher", "-m", default=defaults.MATCHER, show_default=True, help="Matcher plugin name (seqslam, nearest).")
 @click.option("--seed", type=int, default=None, help="Noise seed (default: the protocol's).")
-@click.option("--out", "-o", type=click.Path(), default=None, help="Run folder (default: results/<descriptor>/<protocol>/...).")
-def command(**kwargs) -> None:
-    """Run DESCRIPTOR under PROTOCOL: maps, features, matching, metrics; saves a run folder."""
-    not_implemented("lcdbench run", 5)
+@click.option("--frames", "-n", type=int, default=None, help="Use only the first N frames of each sequence (quick runs).")
+@click.option("--out", "-o", type=click.Path(file_okay=False), default=None,
+              help=f"Run folder (default: {defaults.RESULTS_DIR}/<dataset>/<descriptor>__<protocol>__<matcher>__seed<k>).")
+def command(descriptor: str, protocol: str, dataset: str, sequences: tuple[str, ...], matcher: str,
+            seed: int | None, frames: int | None, out: str | None) -> None:
+    """Run DESCRIPTOR under PROTOCOL: local maps, features, matching and metrics.
+
+    Writes result.json (metrics, timings, config, machine) and arrays.npz (per-query
+    predictions) into the run folder, and prints the table. Maps are cached, so a rerun is fast.
+    """
+    from ..pipeline import RunConfig, run
+    from ..protocol import load_protocol
+    from ..tables import run_summary
+
+    proto = load_protocol(protocol)
+    if seed is not None:
+        proto = proto.with_seed(seed)
+    config = RunConfig(descriptor=descriptor, protocol=proto, dataset=dataset, sequences=tuple(sequences),
+                       matcher=matcher, frames=frames)
+    result = run(config, out)
+    click.echo(run_summary(result))
+    click.echo(f"\nsaved {result.info['run_dir']}")

@@ -1,0 +1,196 @@
+"""One run, top to bottom: dataset -> local maps -> features -> distances -> matches -> metrics.
+
+`run()` is what `lcdbench run` and every cell of `lcdbench bench` call.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import defaults, registry
+from .descriptor import Descriptor
+from .errors import ConfigError
+from .frames import HeadSequence, Sequence, pose_xy_yaw
+from .maps import MapBatch
+from .protocol import Protocol
+from .result import Result
+
+log = logging.getLogger(__name__)
+
+#: Frames described per forward batch (bounds memory on long sequences).
+DESCRIBE_BATCH = 512
+
+
+@dataclass
+class RunConfig:
+    """Everything that determines a run; written resolved into result.json."""
+
+    descriptor: str
+    protocol: Protocol
+    dataset: str = defaults.DATASET
+    sequences: tuple[str, ...] = ()
+    matcher: str = defaults.MATCHER
+    descriptor_conf: dict[str, Any] = field(default_factory=dict)
+    matcher_conf: dict[str, Any] = field(default_factory=dict)
+    mapper_conf: dict[str, Any] = field(default_factory=dict)
+    frames: int | None = None
+
+    def resolved_sequences(self) -> tuple[str, ...]:
+        """The sequences to run: the given ones, else the protocol's test sequences."""
+        return tuple(self.sequences) or tuple(self.protocol.test_sequences)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data form."""
+        d = asdict(self)
+        d["protocol"] = self.protocol.to_dict()
+        d["sequences"] = list(self.resolved_sequences())
+        return d
+
+
+def dataset_tag(spec: str) -> str:
+    """A folder-safe tag of a dataset spec: `sim`, `kitti-dataset`, ..."""
+    name, _, arg = spec.partition(":")
+    tail = Path(arg).name if arg else ""
+    return re.sub(r"[^A-Za-z0-9._-]+", "-", f"{name}-{tail}" if tail else name)
+
+
+def run_name(descriptor: str, protocol: Protocol, matcher: str = defaults.MATCHER) -> str:
+    """The run folder name; it encodes what varies across a grid (hloc-style)."""
+    return f"{descriptor}__{protocol.name}__{matcher}__seed{protocol.seed}"
+
+
+def default_run_dir(config: RunConfig, root: str | Path = defaults.RESULTS_DIR) -> Path:
+    """results/<dataset>/<descriptor>__<protocol>__<matcher>__seed<k>."""
+    return Path(root) / dataset_tag(config.dataset) / run_name(config.descriptor, config.protocol, config.matcher)
+
+
+def describe_all(descriptor: Descriptor, maps: MapBatch) -> np.ndarray:
+    """Features of every map, in batches of DESCRIBE_BATCH."""
+    n = len(maps)
+    parts = [descriptor.describe(maps.select(slice(i, min(n, i + DESCRIBE_BATCH)))) for i in range(0, n, DESCRIBE_BATCH)]
+    return np.concatenate(parts) if parts else np.zeros((0, 0), np.float32)
+
+
+@dataclass
+class _SequenceOutcome:
+    arrays: dict[str, np.ndarray]
+    metrics: dict[str, Any]
+    n_frames: int
+    mapping_s: float
+    describe_s: float
+    n_described: int
+    matching_s: float
+    maps_from_cache: bool
+
+
+def _run_sequence(
+    seq: Sequence, config: RunConfig, descriptor: Descriptor, matcher: Any
+) -> _SequenceOutcome:
+    from .mapping import extract_maps
+    from .metrics import lcd_metrics
+
+    protocol = config.protocol
+    xy_yaw = pose_xy_yaw(seq.poses)
+    viewpoints = {"ref": xy_yaw}
+    if protocol.is_noisy:
+        viewpoints["query"] = protocol.query_viewpoints(xy_yaw, seq.id)
+    t0 = time.perf_counter()
+    maps = extract_maps(seq, viewpoints, descriptor.map_spec, descriptor.inputs, config.mapper_conf or None)
+    mapping_s = time.perf_counter() - t0
+    from_cache = all(bool(m.extra.get("from_cache", False)) for m in maps.values())
+    # A cached map set carries the time its computation took, so tables report real mapping cost.
+    recorded = [m.extra.get("mapping_s") for m in maps.values()]
+    if from_cache and all(r is not None for r in recorded):
+        mapping_s = float(max(recorded))
+
+    t0 = time.perf_counter()
+    f_ref = describe_all(descriptor, maps["ref"])
+    f_query = describe_all(descriptor, maps["query"]) if "query" in maps else f_ref
+    describe_s = time.perf_counter() - t0
+    n_described = len(maps["ref"]) + (len(maps["query"]) if "query" in maps else 0)
+
+    t0 = time.perf_counter()
+    dist = descriptor.distance(f_query, f_ref)
+    allowed = protocol.candidates(len(seq))
+    matches = matcher.match(dist, allowed)
+    matching_s = time.perf_counter() - t0
+
+    correct = protocol.is_correct(xy_yaw, matches.pred_ref)
+    has_true = protocol.true_matches(xy_yaw)
+    n = len(seq)
+    arrays = {
+        "sequence": np.array([seq.id] * n),
+        "query_index": np.arange(n, dtype=np.int64),
+        "pred_ref": matches.pred_ref,
+        "score": matches.score,
+        "correct": correct,
+        "has_true_match": has_true,
+        "query_viewpoint": viewpoints.get("query", xy_yaw),
+        "true_xy_yaw": xy_yaw,
+    }
+    metrics = lcd_metrics(matches.score, correct, has_true)
+    return _SequenceOutcome(arrays, metrics, n, mapping_s, describe_s, n_described, matching_s, from_cache)
+
+
+def run(config: RunConfig, out_dir: str | Path | None = None) -> Result:
+    """Run one descriptor under one protocol on every sequence; save and return the Result."""
+    from .metrics import lcd_metrics
+    from .progress import progress
+
+    descriptor: Descriptor = registry.create("descriptor", config.descriptor, config.descriptor_conf)
+    matcher = registry.create("matcher", config.matcher, config.matcher_conf)
+    dataset = registry.create_dataset(config.dataset)
+    sequences = config.resolved_sequences()
+    if config.frames is not None and config.frames < 2:
+        raise ConfigError(f"--frames must be >= 2, got {config.frames}")
+    available = dataset.sequences()
+    for s in sequences:
+        if s not in available:
+            raise ConfigError(f"dataset {config.dataset!r} has no sequence {s!r}; available: {', '.join(available)}")
+
+    outcomes: dict[str, _SequenceOutcome] = {}
+    for s in progress(sequences, desc=f"{config.descriptor} {config.protocol.name}", unit="seq"):
+        seq = dataset.open(s)
+        if config.frames is not None:
+            seq = HeadSequence(seq, config.frames)
+        log.info("sequence %s: %d frames", s, len(seq))
+        outcomes[s] = _run_sequence(seq, config, descriptor, matcher)
+
+    arrays = {k: np.concatenate([o.arrays[k] for o in outcomes.values()]) for k in next(iter(outcomes.values())).arrays}
+    metrics = lcd_metrics(arrays["score"], arrays["correct"], arrays["has_true_match"])
+    n_frames = sum(o.n_frames for o in outcomes.values())
+    timings = {
+        "mapping_ms_per_frame": 1e3 * sum(o.mapping_s for o in outcomes.values()) / n_frames,
+        "descriptor_ms_per_frame": 1e3 * sum(o.describe_s for o in outcomes.values())
+        / max(1, sum(o.n_described for o in outcomes.values())),
+        "matching_ms_total": 1e3 * sum(o.matching_s for o in outcomes.values()),
+        "maps_from_cache": all(o.maps_from_cache for o in outcomes.values()),
+    }
+    info = Result.make_info(
+        descriptor=config.descriptor,
+        protocol=config.protocol.name,
+        matcher=config.matcher,
+        dataset=config.dataset,
+        simulated=bool(getattr(dataset, "simulated", False)),
+        sequences=list(sequences),
+        n_frames={s: o.n_frames for s, o in outcomes.items()},
+        seed=config.protocol.seed,
+        config=config.to_dict(),
+        param_hash={"descriptor": descriptor.param_hash(), "matcher": matcher.param_hash()},
+        descriptor_conf=descriptor.conf,
+        matcher_conf=matcher.conf,
+    )
+    result = Result(info, metrics, {s: o.metrics for s, o in outcomes.items()}, timings, arrays)
+    out = Path(out_dir) if out_dir is not None else default_run_dir(config)
+    result.save(out)
+    result.info["run_dir"] = str(out)
+    log.info("saved %s", out)
+    return result
+
