@@ -6,6 +6,7 @@ import datetime as _dt
 import json
 import platform
 import subprocess
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -127,6 +128,6 @@ class Result:
                     arrs = {k: z[k] for k in z.files}
             except FileNotFoundError:
                 raise DataError(f"{apath}: missing per-query arrays") from None
-            except (ValueError, OSError) as e:
+            except (ValueError, OSError, zipfile.BadZipFile, KeyError) as e:
                 raise DataError(f"{apath}: corrupt arrays file: {e}") from None
         return cls(data, metrics, per_seq, timings, arrs)
