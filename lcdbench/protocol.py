@@ -25,14 +25,17 @@ from .registry import closest
 PAPER_PROTOCOLS = ("T1_R1", "T5_R1", "T10_R1", "T1_R1.5", "T5_R1.5", "T10_R1.5")
 
 _NUM = r"(\d+(?:\.\d+)?)"
-_VIEWPOINT_NAME = re.compile(rf"^T{_NUM}_R{_NUM}$")
-_REVISIT_NAME = re.compile(rf"^revisit_d{_NUM}$")
+# fullmatch only: `$` alone would also accept a trailing newline.
+_VIEWPOINT_NAME = re.compile(rf"T{_NUM}_R{_NUM}")
+_REVISIT_NAME = re.compile(rf"revisit_d{_NUM}")
 _MODES = ("viewpoint", "revisit")
 _NOISES = ("uniform", "gaussian")
 
 
 def _fmt(x: float) -> str:
-    return f"{x:g}"
+    # Shortest positional form that round-trips (10.0 -> "10", 1.5 -> "1.5"); `:g` would
+    # round to 6 digits and switch to exponents, which the name pattern does not accept.
+    return np.format_float_positional(float(x), trim="-")
 
 
 @dataclass(frozen=True)
@@ -59,6 +62,8 @@ class Protocol:
 
     def __post_init__(self) -> None:
         where = f"protocol {self.name!r}"
+        if not isinstance(self.name, str) or not self.name:
+            raise ConfigError(f"{where}: name must be a non-empty string")
         if self.mode not in _MODES:
             raise ConfigError(f"{where}: mode must be one of {_MODES}, got {self.mode!r}")
         if self.noise not in _NOISES:
@@ -69,12 +74,14 @@ class Protocol:
                 raise ConfigError(f"{where}: {key} must be a finite number >= 0, got {v!r}")
         if self.d_thresh_m <= 0:
             raise ConfigError(f"{where}: d_thresh_m must be > 0")
-        if not isinstance(self.exclusion_frames, int) or self.exclusion_frames < 0:
-            raise ConfigError(f"{where}: exclusion_frames must be an integer >= 0")
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool):
-            raise ConfigError(f"{where}: seed must be an integer, got {self.seed!r}")
+        for key in ("exclusion_frames", "seed"):
+            v = getattr(self, key)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                raise ConfigError(f"{where}: {key} must be an integer >= 0, got {v!r}")
         if not self.test_sequences or not all(isinstance(s, str) for s in self.test_sequences):
             raise ConfigError(f"{where}: test_sequences must be a non-empty list of strings")
+        if not isinstance(self.description, str):
+            raise ConfigError(f"{where}: description must be a string")
 
     def __str__(self) -> str:
         return self.name
@@ -100,16 +107,17 @@ class Protocol:
         xy_yaw = np.asarray(xy_yaw, dtype=np.float64)
         n = xy_yaw.shape[0]
         rng = np.random.default_rng([self.seed, zlib.crc32(sequence.encode())])
-        t, r = float(self.translation_m), float(self.heading_rad)
+        # One (dx, dy, dtheta) row per frame, in frame order: frame i's noise does not depend
+        # on how many frames follow it (a prefix of the sequence sees the same perturbation).
         if self.noise == "uniform":
-            dxy = rng.uniform(-t, t, size=(n, 2)) if t > 0 else np.zeros((n, 2))
-            dth = rng.uniform(-r, r, size=n) if r > 0 else np.zeros(n)
+            unit = rng.uniform(-1.0, 1.0, size=(n, 3))
         else:
-            dxy = rng.normal(0.0, t, size=(n, 2)) if t > 0 else np.zeros((n, 2))
-            dth = rng.normal(0.0, r, size=n) if r > 0 else np.zeros(n)
+            unit = rng.standard_normal(size=(n, 3))
+        noise = unit * np.array([self.translation_m, self.translation_m, self.heading_rad])
         out = xy_yaw.copy()
-        out[:, :2] += dxy
-        out[:, 2] = np.arctan2(np.sin(out[:, 2] + dth), np.cos(out[:, 2] + dth))
+        out[:, :2] += noise[:, :2]
+        th = out[:, 2] + noise[:, 2]
+        out[:, 2] = np.arctan2(np.sin(th), np.cos(th))
         return out
 
     # -- ground truth -----------------------------------------------------------------------
@@ -160,6 +168,8 @@ def _from_mapping(data: dict, name: str, source: str) -> Protocol:
         raise ConfigError(f"{source}: unknown protocol field(s) {sorted(unknown)}; known: {sorted(fields)}")
     data = dict(data)
     data.setdefault("name", name)
+    if data["name"] != name:
+        raise ConfigError(f"{source}: name {data['name']!r} differs from the file name {name!r}")
     if "test_sequences" in data:
         seqs = data["test_sequences"]
         if not isinstance(seqs, list):
@@ -169,9 +179,20 @@ def _from_mapping(data: dict, name: str, source: str) -> Protocol:
         if isinstance(data.get(key), int) and not isinstance(data.get(key), bool):
             data[key] = float(data[key])
     try:
-        return Protocol(**data)
+        proto = Protocol(**data)
     except ConfigError as e:
         raise ConfigError(f"{source}: {e}") from None
+    parsed = parse_protocol_name(name)
+    if parsed is not None and (parsed.mode, parsed.translation_m, parsed.heading_rad) != (
+        proto.mode,
+        proto.translation_m,
+        proto.heading_rad,
+    ):
+        raise ConfigError(
+            f"{source}: values (mode {proto.mode}, translation_m {proto.translation_m}, "
+            f"heading_rad {proto.heading_rad}) contradict the name {name!r}"
+        )
+    return proto
 
 
 def load_protocol_file(path: str | Path) -> Protocol:
@@ -183,16 +204,18 @@ def load_protocol_file(path: str | Path) -> Protocol:
         raise ConfigError(f"{path}: protocol file not found") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise ConfigError(f"{path}: invalid TOML: {e}") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read protocol file: {e.strerror or e}") from None
     return _from_mapping(data, path.stem, str(path))
 
 
 def parse_protocol_name(name: str) -> Protocol | None:
     """The protocol a `T{t}_R{r}` or `revisit_d{d}` name stands for, or None."""
-    m = _VIEWPOINT_NAME.match(name)
+    m = _VIEWPOINT_NAME.fullmatch(name)
     if m:
         t, r = float(m.group(1)), float(m.group(2))
         return Protocol(name=f"T{_fmt(t)}_R{_fmt(r)}", translation_m=t, heading_rad=r)
-    m = _REVISIT_NAME.match(name)
+    m = _REVISIT_NAME.fullmatch(name)
     if m:
         d = float(m.group(1))
         return Protocol(name=f"revisit_d{_fmt(d)}", mode="revisit", d_thresh_m=d)
