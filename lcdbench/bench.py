@@ -1,0 +1,183 @@
+"""The bench grid: descriptors x protocols x noise seeds, each cell a run folder.
+
+Two phases: first every map set the grid needs is computed into the cache, one pass per
+sequence for all viewpoint sets at once; then the cells (features, matching, metrics) run. A cell
+is finished when its result.json exists and loads; result.json is written atomically and last,
+so a killed bench resumes with exactly the unfinished cells.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from . import defaults, registry
+from .errors import ConfigError, DataError, LcdError
+from .executors import Executor
+from .maps import INPUTS, MapSpec
+from .pipeline import RunConfig, dataset_tag, run, run_name
+from .protocol import Protocol
+from .result import Result
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One run of the grid: a descriptor under one protocol (with its noise seed)."""
+
+    descriptor: str
+    protocol: Protocol
+    dataset: str
+    matcher: str
+    out_dir: str
+    sequences: tuple[str, ...] = ()
+    frames: int | None = None
+
+    @property
+    def label(self) -> str:
+        """Short name for progress and errors."""
+        return run_name(self.descriptor, self.protocol, self.matcher)
+
+
+@dataclass(frozen=True)
+class MapTask:
+    """One pass over one sequence that caches every viewpoint set the grid needs from it."""
+
+    dataset: str
+    sequence: str
+    frames: int | None
+    spec: MapSpec
+    protocols: tuple[Protocol, ...]
+
+    @property
+    def label(self) -> str:
+        """Short name for progress and errors."""
+        return f"maps {self.sequence}"
+
+
+@dataclass
+class BenchOutcome:
+    """What a bench did: cells skipped as finished, run, and failed (label -> error)."""
+
+    finished_before: list[str] = field(default_factory=list)
+    ran: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)
+
+
+def expand_descriptors(spec: str) -> list[str]:
+    """`all` or a comma-separated list into descriptor names (validated against the registry)."""
+    known = registry.names("descriptor")
+    if spec == "all":
+        return known
+    names = [s.strip() for s in spec.split(",") if s.strip()]
+    for n in names:
+        registry.load("descriptor", n)
+    if not names:
+        raise ConfigError("no descriptors given")
+    return names
+
+
+def grid(
+    descriptors: list[str], protocols: list[Protocol], seeds: int, out: str | Path,
+    dataset: str = defaults.DATASET, matcher: str = defaults.MATCHER,
+    sequences: tuple[str, ...] = (), frames: int | None = None,
+) -> list[Cell]:
+    """Every cell of the grid with its run folder under `out/<dataset>/`."""
+    if seeds < 1:
+        raise ConfigError(f"--seeds must be >= 1, got {seeds}")
+    root = Path(out) / dataset_tag(dataset)
+    cells = []
+    for p in protocols:
+        for k in range(seeds):
+            pk = p.with_seed(p.seed + k)
+            for d in descriptors:
+                cells.append(Cell(d, pk, dataset, matcher, str(root / run_name(d, pk, matcher)), sequences, frames))
+    return cells
+
+
+def is_finished(cell: Cell) -> bool:
+    """Whether the cell's run folder holds a complete, loadable result."""
+    try:
+        Result.load(cell.out_dir, arrays=False)
+    except DataError:
+        return False
+    return (Path(cell.out_dir) / "arrays.npz").exists()
+
+
+def map_tasks(cells: list[Cell]) -> list[MapTask]:
+    """The map passes the unfinished cells need: one per (map spec, sequence)."""
+    by_key: dict[tuple, dict[str, Protocol]] = {}
+    for c in cells:
+        spec = registry.load("descriptor", c.descriptor).map_spec
+        seqs = c.sequences or c.protocol.test_sequences
+        for s in seqs:
+            by_key.setdefault((c.dataset, s, c.frames, spec), {})[f"{c.protocol.name}@{c.protocol.seed}"] = c.protocol
+    return [MapTask(d, s, f, spec, tuple(ps.values())) for (d, s, f, spec), ps in by_key.items()]
+
+
+def run_map_task(task: MapTask) -> str:
+    """Compute and cache every viewpoint set of one sequence in one pass."""
+    from .frames import HeadSequence, pose_xy_yaw
+    from .mapping import extract_maps
+
+    seq = registry.create_dataset(task.dataset).open(task.sequence)
+    if task.frames is not None:
+        seq = HeadSequence(seq, task.frames)
+    xy_yaw = pose_xy_yaw(seq.poses)
+    viewpoints = {"ref": xy_yaw}
+    for p in task.protocols:
+        if p.is_noisy:
+            viewpoints[f"{p.name}@{p.seed}"] = p.query_viewpoints(xy_yaw, seq.id)
+    extract_maps(seq, viewpoints, task.spec, INPUTS)
+    return task.label
+
+
+def run_cell(cell: Cell) -> str:
+    """Run one cell unless it is already finished."""
+    if is_finished(cell):
+        return cell.out_dir
+    config = RunConfig(descriptor=cell.descriptor, protocol=cell.protocol, dataset=cell.dataset,
+                       sequences=cell.sequences, matcher=cell.matcher, frames=cell.frames)
+    run(config, cell.out_dir)
+    return cell.out_dir
+
+
+def run_grid(cells: list[Cell], executor: Executor, precompute_maps: bool = True) -> BenchOutcome:
+    """Run every unfinished cell on `executor`, with one progress bar over the grid."""
+    from tqdm.auto import tqdm
+
+    from .progress import enabled
+
+    outcome = BenchOutcome()
+    todo = []
+    for c in cells:
+        (outcome.finished_before if is_finished(c) else todo).append(c)
+    if outcome.finished_before:
+        log.info("%d of %d cells already finished", len(outcome.finished_before), len(cells))
+    tasks: list[Any] = map_tasks(todo) if (precompute_maps and todo) else []
+    bar = tqdm(total=len(tasks) + len(todo), initial=0, desc=f"bench ({len(outcome.finished_before)} done before)",
+               unit="task", disable=not enabled(), dynamic_ncols=True)
+    try:
+        for task, res in executor.run(run_map_task, tasks):
+            bar.update(1)
+            if isinstance(res, BaseException):
+                # Cells recompute missing maps themselves; a failed pass is logged, not fatal.
+                log.warning("%s failed: %s", task.label, _one_line(res))
+        for cell, res in executor.run(run_cell, todo):
+            bar.update(1)
+            if isinstance(res, BaseException):
+                outcome.failed[cell.label] = _one_line(res)
+                log.error("cell %s failed: %s", cell.label, _one_line(res))
+            else:
+                outcome.ran.append(cell.label)
+    finally:
+        bar.close()
+    return outcome
+
+
+def _one_line(e: BaseException) -> str:
+    msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    return msg if isinstance(e, LcdError) else f"{type(e).__name__}: {msg}"
