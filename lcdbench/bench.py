@@ -35,6 +35,7 @@ class Cell:
     out_dir: str
     sequences: tuple[str, ...] = ()
     frames: int | None = None
+    command: str | None = None
 
     @property
     def label(self) -> str:
@@ -83,7 +84,7 @@ def expand_descriptors(spec: str) -> list[str]:
 def grid(
     descriptors: list[str], protocols: list[Protocol], seeds: int, out: str | Path,
     dataset: str = defaults.DATASET, matcher: str = defaults.MATCHER,
-    sequences: tuple[str, ...] = (), frames: int | None = None,
+    sequences: tuple[str, ...] = (), frames: int | None = None, command: str | None = None,
 ) -> list[Cell]:
     """Every cell of the grid with its run folder under `out/<dataset>/`."""
     if seeds < 1:
@@ -94,7 +95,7 @@ def grid(
         for k in range(seeds):
             pk = p.with_seed(p.seed + k)
             for d in descriptors:
-                cells.append(Cell(d, pk, dataset, matcher, str(root / run_name(d, pk, matcher)), sequences, frames))
+                cells.append(Cell(d, pk, dataset, matcher, str(root / run_name(d, pk, matcher)), sequences, frames, command))
     return cells
 
 
@@ -141,7 +142,7 @@ def run_cell(cell: Cell) -> str:
         return cell.out_dir
     config = RunConfig(descriptor=cell.descriptor, protocol=cell.protocol, dataset=cell.dataset,
                        sequences=cell.sequences, matcher=cell.matcher, frames=cell.frames)
-    run(config, cell.out_dir)
+    run(config, cell.out_dir, command=cell.command)
     return cell.out_dir
 
 

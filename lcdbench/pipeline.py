@@ -139,8 +139,9 @@ def _run_sequence(
     return _SequenceOutcome(arrays, metrics, n, mapping_s, describe_s, n_described, matching_s, from_cache)
 
 
-def run(config: RunConfig, out_dir: str | Path | None = None) -> Result:
-    """Run one descriptor under one protocol on every sequence; save and return the Result."""
+def run(config: RunConfig, out_dir: str | Path | None = None, command: str | None = None) -> Result:
+    """Run one descriptor under one protocol on every sequence; save and return the Result.
+    `command` is the command line recorded in the envelope."""
     from .metrics import lcd_metrics
     from .progress import progress
 
@@ -183,6 +184,7 @@ def run(config: RunConfig, out_dir: str | Path | None = None) -> Result:
         n_frames={s: o.n_frames for s, o in outcomes.items()},
         seed=config.protocol.seed,
         config=config.to_dict(),
+        command=command,
         param_hash={"descriptor": descriptor.param_hash(), "matcher": matcher.param_hash()},
         descriptor_conf=descriptor.conf,
         matcher_conf=matcher.conf,

@@ -29,11 +29,12 @@ def command(descriptors: str, protocols: str, dataset: str, seeds: int, jobs: in
     from ..bench import expand_descriptors, grid, run_grid
     from ..executors import local_executor
     from ..protocol import expand_protocols
+    from . import INVOCATION
 
     if jobs < 1:
         raise LcdError(f"--jobs must be >= 1, got {jobs}")
     cells = grid(expand_descriptors(descriptors), expand_protocols(protocols), seeds, out,
-                 dataset=dataset, matcher=matcher, sequences=tuple(sequences), frames=frames)
+                 dataset=dataset, matcher=matcher, sequences=tuple(sequences), frames=frames, command=INVOCATION)
     with local_executor(jobs) as ex:
         outcome = run_grid(cells, ex)
     click.echo(f"{len(cells)} cells: {len(outcome.finished_before)} finished before, "

@@ -34,6 +34,8 @@ def command(descriptor: str, protocol: str, dataset: str, sequences: tuple[str, 
         proto = proto.with_seed(seed)
     config = RunConfig(descriptor=descriptor, protocol=proto, dataset=dataset, sequences=tuple(sequences),
                        matcher=matcher, frames=frames)
-    result = run(config, out)
+    from . import INVOCATION
+
+    result = run(config, out, command=INVOCATION)
     click.echo(run_summary(result))
     click.echo(f"\nsaved {result.info['run_dir']}")

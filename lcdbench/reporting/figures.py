@@ -1,0 +1,83 @@
+"""Report figures from saved per-query arrays: PR curves per protocol (Fig. 6), AUC bars (Fig. 7)."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from ..result import Result
+from .markdown import DESCRIPTOR_ORDER, _PROTOCOL_ORDER, _order
+
+log = logging.getLogger(__name__)
+
+_DPI = 90
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _pooled(runs: list[Result], descriptor: str, protocol: str) -> dict[str, np.ndarray] | None:
+    sel = [r for r in runs if r.info["descriptor"] == descriptor and r.info["protocol"] == protocol and r.arrays]
+    if not sel:
+        return None
+    keys = ("score", "correct", "has_true_match")
+    return {k: np.concatenate([r.arrays[k] for r in sel]) for k in keys}
+
+
+def pr_curves(runs: list[Result], out_dir: Path, simulated: bool) -> list[tuple[str, str]]:
+    """One PNG per protocol with every descriptor's PR curve (paper convention, seeds pooled)."""
+    from ..metrics import pr_curve
+
+    plt = _pyplot()
+    descs = _order(sorted({r.info["descriptor"] for r in runs}), DESCRIPTOR_ORDER)
+    protos = _order(sorted({r.info["protocol"] for r in runs}), _PROTOCOL_ORDER)
+    made = []
+    for p in protos:
+        fig, ax = plt.subplots(figsize=(4.2, 3.6), dpi=_DPI)
+        for d in descs:
+            a = _pooled(runs, d, p)
+            if a is None:
+                continue
+            prec, rec, _ = pr_curve(a["score"], a["correct"], a["has_true_match"])
+            ax.plot(rec, prec, label=d, lw=1.4)
+        ax.set(xlim=(0, 1), ylim=(0, 1.02), xlabel="recall", ylabel="precision",
+               title=f"{p}" + (" (SIMULATED)" if simulated else ""))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower left")
+        fig.tight_layout()
+        name = f"pr_{p}.png"
+        fig.savefig(out_dir / name)
+        plt.close(fig)
+        made.append((f"PR curves under {p}, every descriptor, seeds pooled (as the paper's Fig. 6)", name))
+    return made
+
+
+def auc_bars(agg, out_dir: Path, simulated: bool) -> list[tuple[str, str]]:
+    """Grouped bars of ROC AUC per protocol and descriptor with std error bars (Fig. 7)."""
+    plt = _pyplot()
+    descs = _order(list(dict.fromkeys(agg["descriptor"])), DESCRIPTOR_ORDER)
+    protos = _order(list(dict.fromkeys(agg["protocol"])), _PROTOCOL_ORDER)
+    idx = {(r.descriptor, r.protocol): r for r in agg.itertuples()}
+    fig, ax = plt.subplots(figsize=(max(4.5, 1.1 * len(protos) + 1.5), 3.4), dpi=_DPI)
+    w = 0.8 / max(1, len(descs))
+    x = np.arange(len(protos))
+    for k, d in enumerate(descs):
+        vals = [getattr(idx[(d, p)], "roc_auc_mean") if (d, p) in idx else np.nan for p in protos]
+        errs = [np.nan_to_num(getattr(idx[(d, p)], "roc_auc_std")) if (d, p) in idx else 0 for p in protos]
+        ax.bar(x + (k - (len(descs) - 1) / 2) * w, vals, w, yerr=errs, label=d, capsize=2)
+    ax.set_xticks(x, protos, fontsize=8)
+    ax.set(ylim=(0, 1), ylabel="ROC AUC", title="ROC AUC" + (" (SIMULATED)" if simulated else ""))
+    ax.legend(fontsize=7, ncol=min(4, len(descs)), loc="lower right")
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out_dir / "auc.png")
+    plt.close(fig)
+    return [("ROC AUC per protocol and descriptor, mean ± std over seeds (as the paper's Fig. 7)", "auc.png")]
