@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from .. import defaults
-from ._common import dataset_option, not_implemented
+from ._common import dataset_option
 
 
 @click.command("train")
@@ -15,7 +15,85 @@ from ._common import dataset_option, not_implemented
 @click.option("--epochs", type=int, default=None, help="Epochs (default: the model's).")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
 @click.option("--seed", type=int, default=defaults.SEED, show_default=True)
-@click.option("--out", "-o", type=click.Path(), default=None, help="Training folder (checkpoints, loss curves).")
-def command(**kwargs) -> None:
-    """Train a BiGAN descriptor; checkpoints each epoch and resumes after interruption."""
-    not_implemented("lcdbench train", 6)
+@click.option("--out", "-o", type=click.Path(), default=None, help="Training folder (checkpoints, loss curves) [default: results/train/DESCRIPTOR].")
+@click.option("--batch-size", type=int, default=None, help="Mini-batch size (default: the model's, 64).")
+@click.option("--max-samples", type=int, default=None, help="Subsample the training maps to at most this many (seeded).")
+@click.option("--no-augment", is_flag=True, help="Train on the true viewpoints only (no perturbed copies).")
+@click.option("--reweight", type=click.Choice(["sample", "loss", "none"]), default=None,
+              help="mix only: how Algorithm 1's weights act (default: sample = sampling probabilities).")
+@click.option("--threads", type=int, default=1, show_default=True, help="torch CPU threads (0 = torch's default).")
+@click.option("--export", "export_dir", type=click.Path(file_okay=False), default=None,
+              help="Also write the encoder weights + metadata JSON here (e.g. descriptors/bigan/weights).")
+def command(descriptor, dataset, sequences, epochs, device, seed, out, batch_size, max_samples, no_augment,
+            reweight, threads, export_dir) -> None:
+    """Train a BiGAN descriptor; checkpoints each epoch and resumes after interruption.
+
+    Rerunning the same command continues from the last checkpoint in --out. After the last
+    epoch the encoder weights (float16) and a metadata JSON are written to --out/export and,
+    with --export, to that folder too.
+    """
+    import platform
+    import shlex
+    import shutil
+    import sys
+    import time
+    from dataclasses import asdict
+    from datetime import datetime, timezone
+    from pathlib import Path
+
+    import torch
+
+    from .. import __version__
+    from ..descriptors.bigan.data import load_training_set, parse_sequences
+    from ..descriptors.bigan.training import CURVES_CSV, CURVES_PNG, Trainer, TrainConfig
+    from ..descriptors.bigan.weights import export_weights
+
+    if threads:
+        torch.set_num_threads(threads)
+    t_start = time.perf_counter()
+    cfg_kwargs = {"descriptor": descriptor, "seed": seed}
+    if epochs is not None:
+        cfg_kwargs["epochs"] = epochs
+    if batch_size is not None:
+        cfg_kwargs["batch_size"] = batch_size
+    if reweight is not None:
+        cfg_kwargs["reweight"] = reweight
+    cfg = TrainConfig(**cfg_kwargs)
+    out_dir = Path(out or Path(defaults.RESULTS_DIR) / "train" / descriptor)
+    seqs = parse_sequences(sequences)
+    data = load_training_set(dataset, seqs, seed=seed, augment=not no_augment, max_samples=max_samples)
+    t_data = time.perf_counter() - t_start
+    click.echo(f"training data: {len(data)} samples from {dataset} {','.join(seqs)} (hash {data.data_hash}), "
+               f"{t_data:.0f} s", err=True)
+    trainer = Trainer(cfg, data, out_dir, device=device)
+    if trainer.resumed_from is not None:
+        click.echo(f"resuming from {out_dir / 'checkpoint.pt'} at epoch {trainer.resumed_from}", err=True)
+    trainer.fit()
+    trainer.write_curves()
+    final = trainer.history[-1] if trainer.history else {}
+    meta = {
+        "descriptor": descriptor,
+        "command": "lcdbench " + shlex.join(sys.argv[1:]),
+        "seed": seed,
+        "epochs": trainer.epoch,
+        "config": asdict(cfg),
+        "objective": "BiGAN (PAPER.md eq.); D: BCE; En+De: standard non-saturating form",
+        "training_data": {"hash": data.data_hash, **data.info},
+        "final_losses": final,
+        "training_wall_s": round(trainer.wall_s, 1),
+        "data_extraction_s": round(t_data, 1),
+        "device": str(trainer.device),
+        "torch_threads": torch.get_num_threads(),
+        "lcdbench_version": __version__,
+        "torch_version": torch.__version__,
+        "python": platform.python_version(),
+        "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "simulated": dataset.split(":")[0] == "sim",
+    }
+    targets = [out_dir / "export"] + ([Path(export_dir)] if export_dir else [])
+    for target in targets:
+        pt, js = export_weights(trainer, target, meta)
+        for name in (CURVES_CSV, CURVES_PNG):
+            if target != out_dir:
+                shutil.copyfile(out_dir / name, target / f"{descriptor}_{name}")
+        click.echo(f"wrote {pt} ({pt.stat().st_size / 1e6:.2f} MB) and {js}", err=True)

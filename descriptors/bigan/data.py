@@ -1,0 +1,118 @@
+"""Training data for the BiGANs: maps of the training sequences, at true and perturbed viewpoints.
+
+For every training sequence the maps are cut at the true viewpoints and, as augmentation, at one
+perturbed copy of each viewpoint (dx, dy ~ U(-10, 10) m, dheading ~ U(-1.5, 1.5) rad, drawn
+with a training-only seed), so the encoders also see the viewpoint changes that the test
+protocols apply. The test sequences (00, 09, 10) are refused: they are never used in training.
+Both inputs (top view and voxels) are always extracted, so 2d, 3d and mix train on the very same
+samples and share one map cache and one data hash.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+
+import numpy as np
+
+from lcdbench.errors import ConfigError
+from lcdbench.frames import hash_arrays, pose_xy_yaw
+from lcdbench.maps import MapSpec
+
+from .training import TrainingSet
+
+log = logging.getLogger(__name__)
+
+#: Augmentation: amplitude of the viewpoint noise (the largest of the paper's settings).
+AUG_TRANSLATION_M = 10.0
+AUG_HEADING_RAD = 1.5
+#: Offset of the augmentation noise seed from the training seed (distinct from protocol seeds).
+AUG_SEED_OFFSET = 7919
+TEST_SEQUENCES = ("00", "09", "10")
+
+
+def parse_sequences(text: str) -> list[str]:
+    """'01-08' -> ['01', ..., '08']; '01,03' -> ['01', '03']; ranges keep the digit width."""
+    out: list[str] = []
+    for part in (p.strip() for p in text.split(",")):
+        if not part:
+            continue
+        m = re.fullmatch(r"(\d+)-(\d+)", part)
+        if m:
+            a, b = int(m.group(1)), int(m.group(2))
+            if b < a:
+                raise ConfigError(f"bad sequence range {part!r}")
+            width = len(m.group(1))
+            out += [str(i).zfill(width) for i in range(a, b + 1)]
+        else:
+            out.append(part)
+    if not out:
+        raise ConfigError(f"no sequences in {text!r}")
+    return out
+
+
+def augmented_viewpoints(xy_yaw: np.ndarray, sequence: str, seed: int) -> np.ndarray:
+    """Perturbed copies of the true viewpoints (training-only seed)."""
+    from lcdbench.protocol import Protocol
+
+    p = Protocol(
+        name="train-augmentation",
+        translation_m=AUG_TRANSLATION_M,
+        heading_rad=AUG_HEADING_RAD,
+        seed=int(seed) + AUG_SEED_OFFSET,
+    )
+    return p.query_viewpoints(xy_yaw, sequence)
+
+
+def load_training_set(
+    dataset_spec: str,
+    sequences: list[str],
+    seed: int = 0,
+    augment: bool = True,
+    max_samples: int | None = None,
+    spec: MapSpec | None = None,
+) -> TrainingSet:
+    """Maps of the training sequences (true + perturbed viewpoints), subsampled to max_samples."""
+    from lcdbench.mapping import extract_maps
+    from lcdbench.registry import create_dataset
+
+    bad = sorted(set(sequences) & set(TEST_SEQUENCES))
+    if bad:
+        raise ConfigError(f"sequences {bad} are test sequences and are never used for training")
+    spec = spec or MapSpec()
+    ds = create_dataset(dataset_spec)
+    tops, voxs, counts = [], [], {}
+    for sid in sequences:
+        seq = ds.open(sid)
+        true = pose_xy_yaw(seq.poses)
+        vps = {"true": true}
+        if augment:
+            vps["augmented"] = augmented_viewpoints(true, sid, seed)
+        maps = extract_maps(seq, vps, spec, ("top_view", "voxels"), cache=True)
+        for key in vps:
+            tops.append(maps[key].top_view)
+            voxs.append(maps[key].voxels)
+        counts[sid] = int(true.shape[0])
+        log.info("training maps of %s: %d viewpoints x %d", sid, true.shape[0], len(vps))
+    top = np.concatenate(tops)
+    vox = np.concatenate(voxs)
+    total = len(top)
+    if max_samples is not None and 0 < max_samples < total:
+        keep = np.sort(np.random.default_rng([int(seed), 104729]).choice(total, max_samples, replace=False))
+        top, vox = top[keep], vox[keep]
+    top = np.ascontiguousarray(top, dtype=np.uint8)
+    vox = np.ascontiguousarray(vox, dtype=bool)
+    info = {
+        "dataset": ds.spec(),
+        "sequences": list(sequences),
+        "frames_per_sequence": counts,
+        "augmentation": (
+            {"copies": 1, "translation_m": AUG_TRANSLATION_M, "heading_rad": AUG_HEADING_RAD,
+             "noise": "uniform", "seed": int(seed) + AUG_SEED_OFFSET} if augment else None
+        ),
+        "samples_available": int(total),
+        "samples": int(len(top)),
+        "max_samples": max_samples,
+        "map_spec": spec.to_dict(),
+    }
+    return TrainingSet(top_view=top, voxels=vox, data_hash=hash_arrays(top, vox), info=info)

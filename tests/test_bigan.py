@@ -1,0 +1,229 @@
+"""BiGAN descriptors and training on tiny synthetic maps (a few steps on a few samples)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from lcdbench.descriptors.bigan import reweight as rw  # noqa: E402
+from lcdbench.descriptors.bigan.plugins import BiGAN2D, BiGAN3D, Mix, MixAsync  # noqa: E402
+from lcdbench.descriptors.bigan.training import Trainer, TrainConfig, TrainingSet  # noqa: E402
+from lcdbench.descriptors.bigan.weights import WEIGHTS_DIR, export_weights, load_parts  # noqa: E402
+from lcdbench.errors import ConfigError, WeightsError  # noqa: E402
+from lcdbench.frames import hash_arrays  # noqa: E402
+from lcdbench.maps import MapBatch  # noqa: E402
+
+
+def _data(n: int = 6, seed: int = 0) -> TrainingSet:
+    rng = np.random.default_rng(seed)
+    top = (rng.random((n, 64, 64)) < 0.2).astype(np.uint8) * 255
+    vox = rng.random((n, 32, 32, 16)) < 0.1
+    return TrainingSet(top_view=top, voxels=vox, data_hash=hash_arrays(top, vox))
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+# -- reweighting (Algorithm 1) ----------------------------------------------------------------
+def test_reweighting_hand_checked():
+    d3 = np.array([0.9, 0.5, 0.1])
+    d2 = np.array([0.7, 0.5, 0.3])
+    u = rw.unfamiliarity(d3, d2)
+    np.testing.assert_allclose(u, [2 / 1.6, 1.0 / 0.5, 2 / 0.4])  # 1.25, 2, 5
+    w = rw.sample_weights(d3, d2)
+    e = np.exp([1.25, 2.0, 5.0])
+    np.testing.assert_allclose(w, e / e.sum())
+    assert w.sum() == pytest.approx(1.0)
+    assert int(np.argmax(w)) == 2  # the least familiar sample (lowest D) weighs most
+    assert w[0] < w[1] < w[2]
+
+
+def test_reweighting_stays_finite_at_d_zero():
+    w = rw.sample_weights(np.array([1e-12, 0.0, 0.8]), np.array([1e-12, 0.5, 0.8]))
+    assert np.isfinite(w).all()
+    assert w.sum() == pytest.approx(1.0)
+    assert w[0] == pytest.approx(1.0)  # D = 1e-12: U = 1e12 takes all the weight
+    assert rw.effective_sample_size(np.full(4, 0.25)) == pytest.approx(4.0)
+
+
+# -- training ---------------------------------------------------------------------------------
+def test_losses_finite_and_moving(tmp_path):
+    tr = Trainer(TrainConfig("mix", epochs=3, batch_size=3, seed=1), _data(), tmp_path)
+    before = {k: p.detach().clone() for k, p in tr.models["2d"].encoder.state_dict().items()}
+    hist = tr.fit()
+    assert len(hist) == 3
+    for row in hist:
+        for key, v in row.items():
+            assert np.isfinite(v), key
+    assert hist[0]["2d_d_loss"] != hist[-1]["2d_d_loss"]
+    assert hist[0]["3d_eg_loss"] != hist[-1]["3d_eg_loss"]
+    after = tr.models["2d"].encoder.state_dict()
+    assert any(not torch.equal(before[k], after[k]) for k in before)
+    assert tr.weights.sum() == pytest.approx(1.0)
+    assert np.isfinite(tr.weights).all()
+    # the weights come from the recorded D of the last epoch
+    np.testing.assert_allclose(tr.weights, rw.sample_weights(tr.d_record["3d"], tr.d_record["2d"]))
+    assert (tmp_path / "losses.csv").read_text().startswith("epoch,")
+    assert (tmp_path / "losses.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize("descriptor", ["mix", "2d"])
+def test_resume_matches_uninterrupted(tmp_path, descriptor):
+    data = _data()
+    full = Trainer(TrainConfig(descriptor, epochs=2, batch_size=4, seed=3), data, tmp_path / "full")
+    full.fit()
+    part = Trainer(TrainConfig(descriptor, epochs=2, batch_size=4, seed=3), data, tmp_path / "part")
+    part.fit(1)
+    del part
+    torch.manual_seed(12345)  # a fresh process would have another global RNG state
+    resumed = Trainer(TrainConfig(descriptor, epochs=2, batch_size=4, seed=3), data, tmp_path / "part")
+    assert resumed.resumed_from == 1
+    resumed.fit()
+    for k in full.models:
+        a, b = full.models[k].state_dict(), resumed.models[k].state_dict()
+        for key in a:
+            assert torch.equal(a[key], b[key]), f"{k}.{key}"
+    np.testing.assert_array_equal(full.weights, resumed.weights)
+    assert [r["2d_d_loss" if descriptor == "2d" else "3d_d_loss"] for r in full.history] == [
+        r["2d_d_loss" if descriptor == "2d" else "3d_d_loss"] for r in resumed.history
+    ]
+
+
+def test_resume_refuses_other_config(tmp_path):
+    data = _data(4)
+    Trainer(TrainConfig("2d", epochs=1, batch_size=2), data, tmp_path).fit()
+    with pytest.raises(ConfigError, match="checkpoint"):
+        Trainer(TrainConfig("2d", epochs=1, batch_size=4), data, tmp_path)
+
+
+def test_deterministic_for_a_seed(tmp_path):
+    data = _data(4)
+    a = Trainer(TrainConfig("3d", epochs=1, batch_size=2, seed=5), data, tmp_path / "a")
+    b = Trainer(TrainConfig("3d", epochs=1, batch_size=2, seed=5), data, tmp_path / "b")
+    assert a.fit() [0]["3d_d_loss"] == b.fit()[0]["3d_d_loss"]
+
+
+# -- descriptors ------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    """Weights of 2d, 3d and mix after one tiny epoch each, exported like the CLI does."""
+    root = tmp_path_factory.mktemp("bigan")
+    torch.set_num_threads(1)
+    data = _data(4)
+    paths = {}
+    for name in ("2d", "3d", "mix"):
+        tr = Trainer(TrainConfig(name, epochs=1, batch_size=2), data, root / name)
+        tr.fit()
+        paths[name], _ = export_weights(tr, root / "export", {"note": "test"})
+    return paths
+
+
+def _maps(n: int = 5) -> MapBatch:
+    d = _data(n, seed=9)
+    return MapBatch(top_view=d.top_view, voxels=d.voxels)
+
+
+def test_shapes_and_dtypes(exported):
+    maps = _maps()
+    cases = [
+        (BiGAN2D({"weights": str(exported["2d"])}), 512),
+        (BiGAN3D({"weights": str(exported["3d"])}), 512),
+        (Mix({"weights": str(exported["mix"])}), 1024),
+        (MixAsync({"weights_2d": str(exported["2d"]), "weights_3d": str(exported["3d"])}), 1024),
+    ]
+    for desc, dim in cases:
+        f = desc.describe(maps)
+        assert f.shape == (5, dim) and f.dtype == np.float32, desc.name
+        d = desc.distance(f, f)
+        assert d.shape == (5, 5)
+        assert np.allclose(np.diag(d), 0.0, atol=1e-3)
+
+
+def test_mix_async_is_concatenation(exported):
+    maps = _maps()
+    f2 = BiGAN2D({"weights": str(exported["2d"])}).describe(maps)
+    f3 = BiGAN3D({"weights": str(exported["3d"])}).describe(maps)
+    fm = MixAsync({"weights_2d": str(exported["2d"]), "weights_3d": str(exported["3d"])}).describe(maps)
+    np.testing.assert_array_equal(fm, np.concatenate([f2, f3], axis=1))
+
+
+def test_batching_does_not_change_features(exported):
+    maps = _maps(5)
+    a = Mix({"weights": str(exported["mix"]), "batch_size": 2}).describe(maps)
+    b = Mix({"weights": str(exported["mix"]), "batch_size": 64}).describe(maps)
+    np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+
+
+def test_features_identical_after_save_and_load(tmp_path):
+    data = _data(4)
+    tr = Trainer(TrainConfig("2d", epochs=1, batch_size=2), data, tmp_path / "t")
+    tr.fit()
+    p1, _ = export_weights(tr, tmp_path / "e1", {})
+    p2, _ = export_weights(tr, tmp_path / "e2", {})
+    maps = _maps()
+    f1 = BiGAN2D({"weights": str(p1)}).describe(maps)
+    f2 = BiGAN2D({"weights": str(p2)}).describe(maps)
+    np.testing.assert_array_equal(f1, f2)
+    # the exported (float16) encoder gives the trained encoder's features up to float16 rounding
+    from lcdbench.descriptors.bigan.nets import to_input
+
+    enc = tr.models["2d"].encoder.eval()
+    with torch.no_grad():
+        ref = enc(to_input("2d", maps.top_view)).numpy()
+    np.testing.assert_allclose(f1, ref, rtol=0.05, atol=0.05 * np.abs(ref).max())
+    assert BiGAN2D({"weights": str(p1)}).identity() == BiGAN2D({"weights": str(p2)}).identity()
+
+
+def test_wrong_weights_raise_weights_error(tmp_path, exported):
+    maps = _maps(2)
+    missing = tmp_path / "nope.pt"
+    with pytest.raises(WeightsError, match="nope.pt"):
+        BiGAN2D({"weights": str(missing)}).describe(maps)
+    # a 3d file has no 2D encoder
+    with pytest.raises(WeightsError, match="encoder_2d"):
+        BiGAN2D({"weights": str(exported["3d"])}).describe(maps)
+    # wrong shapes
+    blob = torch.load(exported["2d"], weights_only=True)
+    blob["encoder_2d"]["fc.weight"] = torch.zeros(3, 3)
+    bad = tmp_path / "bad_shape.pt"
+    torch.save(blob, bad)
+    with pytest.raises(WeightsError, match="bad_shape.pt.*fc.weight"):
+        BiGAN2D({"weights": str(bad)}).describe(maps)
+    # wrong keys
+    blob = torch.load(exported["2d"], weights_only=True)
+    blob["encoder_2d"]["extra.weight"] = blob["encoder_2d"].pop("fc.weight")
+    badk = tmp_path / "bad_keys.pt"
+    torch.save(blob, badk)
+    with pytest.raises(WeightsError, match="bad_keys.pt.*keys"):
+        BiGAN2D({"weights": str(badk)}).describe(maps)
+    # garbage
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a torch file")
+    with pytest.raises(WeightsError, match="junk.pt"):
+        load_parts(junk, ("encoder_2d",))
+
+
+@pytest.mark.parametrize("name", ["2d", "3d", "mix"])
+def test_bundled_weights_fit(name):
+    path = WEIGHTS_DIR / f"{name}.pt"
+    if not path.exists():
+        pytest.skip(f"no bundled weights {path.name} yet")
+    parts = {"2d": ("encoder_2d", "decoder_2d"), "3d": ("encoder_3d",), "mix": ("encoder_2d", "encoder_3d", "decoder_2d")}[name]
+    nets = load_parts(path, parts)
+    assert set(nets) == set(parts)
+    meta = path.with_suffix(".json")
+    assert meta.exists(), f"{meta} missing"
+    import json
+
+    m = json.loads(meta.read_text())
+    for key in ("command", "seed", "epochs", "training_data", "final_losses", "lcdbench_version"):
+        assert key in m, key
+    assert m["training_data"]["hash"]
+    assert not set(m["training_data"]["sequences"]) & {"00", "09", "10"}
