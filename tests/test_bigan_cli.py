@@ -1,0 +1,90 @@
+"""`lcdbench train` and `lcdbench show recon` end to end on tiny synthetic maps."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+torch = pytest.importorskip("torch")
+
+from lcdbench.cli import cli  # noqa: E402
+from lcdbench.descriptors.bigan import data as bigan_data  # noqa: E402
+from lcdbench.descriptors.bigan.training import TrainingSet  # noqa: E402
+from lcdbench.frames import hash_arrays  # noqa: E402
+from lcdbench.maps import MapBatch  # noqa: E402
+
+
+def _tiny(*args, **kwargs) -> TrainingSet:
+    rng = np.random.default_rng(0)
+    top = (rng.random((4, 64, 64)) < 0.2).astype(np.uint8) * 255
+    vox = rng.random((4, 32, 32, 16)) < 0.1
+    return TrainingSet(top, vox, hash_arrays(top, vox), {"dataset": "synthetic", "sequences": ["01"]})
+
+
+@pytest.fixture
+def trained(tmp_path, monkeypatch):
+    monkeypatch.setattr(bigan_data, "load_training_set", _tiny)
+    monkeypatch.setenv("LCDBENCH_PROGRESS", "0")
+    out, exp = tmp_path / "run", tmp_path / "weights"
+    args = ["train", "-d", "2d", "--epochs", "1", "--batch-size", "2", "--out", str(out), "--export", str(exp)]
+    r = CliRunner().invoke(cli, args)
+    assert r.exit_code == 0, r.output
+    return out, exp, args
+
+
+def test_train_exports_weights_and_metadata(trained):
+    out, exp, _ = trained
+    assert (out / "checkpoint.pt").exists()
+    for f in ("2d.pt", "2d.json", "2d_losses.csv", "2d_losses.png"):
+        assert (exp / f).exists(), f
+    meta = json.loads((exp / "2d.json").read_text())
+    assert meta["epochs"] == 1 and meta["seed"] == 0
+    assert meta["command"].startswith("lcdbench ")
+    assert meta["training_data"]["hash"] == _tiny().data_hash
+    assert np.isfinite(meta["final_losses"]["2d_d_loss"])
+    assert meta["weights_sha256_16"]
+    # float16 storage
+    blob = torch.load(exp / "2d.pt", weights_only=True)
+    assert blob["encoder_2d"]["fc.weight"].dtype == torch.float16
+
+
+def test_train_resumes(trained):
+    out, exp, args = trained
+    args = [a if a != "1" else "2" for a in args]
+    r = CliRunner().invoke(cli, args)
+    assert r.exit_code == 0, r.output
+    assert "resuming" in r.output
+    assert json.loads((exp / "2d.json").read_text())["epochs"] == 2
+
+
+def test_train_refuses_test_sequences():
+    r = CliRunner().invoke(cli, ["train", "-d", "2d", "--sequences", "08-09", "--epochs", "1"])
+    assert r.exit_code == 2
+    assert "test sequences" in r.output
+
+
+def test_show_recon(trained, tmp_path, monkeypatch):
+    _, exp, _ = trained
+    import lcdbench.mapping as mapping
+    import lcdbench.registry as registry
+
+    class _Seq:
+        poses = np.tile(np.eye(4), (5, 1, 1))
+
+    class _DS:
+        def open(self, sid):
+            return _Seq()
+
+    def fake_extract(seq, vps, spec, inputs, **kw):
+        return {k: MapBatch(top_view=np.random.default_rng(1).integers(0, 255, (5, 64, 64), dtype=np.uint8)) for k in vps}
+
+    monkeypatch.setattr(mapping, "extract_maps", fake_extract)
+    monkeypatch.setattr(registry, "create_dataset", lambda spec: _DS())
+    png = tmp_path / "recon.png"
+    r = CliRunner().invoke(cli, ["show", "recon", "-d", "2d", "-o", str(png), "--weights", str(exp / "2d.pt"),
+                                 "--sequences", "00", "--per-sequence", "2"])
+    assert r.exit_code == 0, r.output
+    assert png.stat().st_size > 2000
