@@ -227,3 +227,36 @@ def test_bundled_weights_fit(name):
         assert key in m, key
     assert m["training_data"]["hash"]
     assert not set(m["training_data"]["sequences"]) & {"00", "09", "10"}
+
+
+# -- training data helpers --------------------------------------------------------------------
+def test_parse_sequences_and_augmentation():
+    from lcdbench.descriptors.bigan.data import AUG_HEADING_RAD, AUG_TRANSLATION_M, augmented_viewpoints, parse_sequences
+
+    assert parse_sequences("01-08") == ["01", "02", "03", "04", "05", "06", "07", "08"]
+    assert parse_sequences("01,03") == ["01", "03"]
+    with pytest.raises(ConfigError):
+        parse_sequences("05-02")
+    true = np.zeros((200, 3))
+    a0 = augmented_viewpoints(true, "01", seed=0, copy=0)
+    a1 = augmented_viewpoints(true, "01", seed=0, copy=1)
+    assert not np.allclose(a0, a1)
+    np.testing.assert_array_equal(a0, augmented_viewpoints(true, "01", seed=0, copy=0))
+    assert np.abs(a0[:, :2]).max() <= AUG_TRANSLATION_M and np.abs(a0[:, :2]).max() > 0.5 * AUG_TRANSLATION_M
+    assert np.abs(a0[:, 2]).max() <= AUG_HEADING_RAD
+
+
+def test_training_refuses_test_sequences():
+    from lcdbench.descriptors.bigan.data import load_training_set
+
+    with pytest.raises(ConfigError, match="test sequences"):
+        load_training_set("sim", ["01", "10"])
+
+
+def test_plugins_import_without_torch():
+    import subprocess
+    import sys
+
+    code = "import sys, lcdbench.descriptors.bigan.plugins as p; p.Mix(); print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"

@@ -1,7 +1,7 @@
 """Training data for the BiGANs: maps of the training sequences, at true and perturbed viewpoints.
 
-For every training sequence the maps are cut at the true viewpoints and, as augmentation, at one
-perturbed copy of each viewpoint (dx, dy ~ U(-10, 10) m, dheading ~ U(-1.5, 1.5) rad, drawn
+For every training sequence the maps are cut at the true viewpoints and, as augmentation, at
+AUG_COPIES perturbed copies of each viewpoint (dx, dy ~ U(-10, 10) m, dheading ~ U(-1.5, 1.5) rad, drawn
 with a training-only seed), so the encoders also see the viewpoint changes that the test
 protocols apply. The test sequences (00, 09, 10) are refused: they are never used in training.
 Both inputs (top view and voxels) are always extracted, so 2d, 3d and mix train on the very same
@@ -26,6 +26,8 @@ log = logging.getLogger(__name__)
 #: Augmentation: amplitude of the viewpoint noise (the largest of the paper's settings).
 AUG_TRANSLATION_M = 10.0
 AUG_HEADING_RAD = 1.5
+#: Perturbed copies of every training viewpoint.
+AUG_COPIES = 2
 #: Offset of the augmentation noise seed from the training seed (distinct from protocol seeds).
 AUG_SEED_OFFSET = 7919
 TEST_SEQUENCES = ("00", "09", "10")
@@ -51,15 +53,15 @@ def parse_sequences(text: str) -> list[str]:
     return out
 
 
-def augmented_viewpoints(xy_yaw: np.ndarray, sequence: str, seed: int) -> np.ndarray:
-    """Perturbed copies of the true viewpoints (training-only seed)."""
+def augmented_viewpoints(xy_yaw: np.ndarray, sequence: str, seed: int, copy: int = 0) -> np.ndarray:
+    """Perturbed copy number `copy` of the true viewpoints (training-only seed)."""
     from lcdbench.protocol import Protocol
 
     p = Protocol(
         name="train-augmentation",
         translation_m=AUG_TRANSLATION_M,
         heading_rad=AUG_HEADING_RAD,
-        seed=int(seed) + AUG_SEED_OFFSET,
+        seed=int(seed) + AUG_SEED_OFFSET + 1000 * int(copy),
     )
     return p.query_viewpoints(xy_yaw, sequence)
 
@@ -87,7 +89,8 @@ def load_training_set(
         true = pose_xy_yaw(seq.poses)
         vps = {"true": true}
         if augment:
-            vps["augmented"] = augmented_viewpoints(true, sid, seed)
+            for c in range(AUG_COPIES):
+                vps[f"augmented{c}"] = augmented_viewpoints(true, sid, seed, c)
         maps = extract_maps(seq, vps, spec, ("top_view", "voxels"), cache=True)
         for key in vps:
             tops.append(maps[key].top_view)
@@ -107,8 +110,9 @@ def load_training_set(
         "sequences": list(sequences),
         "frames_per_sequence": counts,
         "augmentation": (
-            {"copies": 1, "translation_m": AUG_TRANSLATION_M, "heading_rad": AUG_HEADING_RAD,
-             "noise": "uniform", "seed": int(seed) + AUG_SEED_OFFSET} if augment else None
+            {"copies": AUG_COPIES, "translation_m": AUG_TRANSLATION_M, "heading_rad": AUG_HEADING_RAD,
+             "noise": "uniform",
+             "seeds": [int(seed) + AUG_SEED_OFFSET + 1000 * c for c in range(AUG_COPIES)]} if augment else None
         ),
         "samples_available": int(total),
         "samples": int(len(top)),
