@@ -102,18 +102,14 @@ def save_entry(path: Path, meta: dict[str, Any], maps: ViewMaps) -> None:
 
 
 def load_entry(path: Path, meta: dict[str, Any], spec: MapSpec, viewpoints: np.ndarray) -> ViewMaps | None:
-    """The entry at `path` when present and sound; None when absent; a corrupt one is logged,
-    removed and None returned (the caller rebuilds it)."""
+    """The entry at `path` when present and sound; None when absent; a corrupt one is logged
+    and None returned (the caller rebuilds it and replaces the file atomically)."""
     if not path.exists():
         return None
     try:
         maps = _read(path, meta, spec, np.asarray(viewpoints, np.float64))
     except Exception as e:  # any failure to read means the entry cannot be trusted
         log.warning("map cache entry %s is corrupt (%s); rebuilding it", path, e)
-        try:
-            path.unlink()
-        except OSError:
-            pass
         return None
     log.info("map cache hit: %s", path)
     return maps
