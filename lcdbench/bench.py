@@ -16,6 +16,7 @@ from typing import Any
 from . import defaults, registry
 from .errors import ConfigError, DataError, LcdError
 from .executors import Executor
+from .locks import claim
 from .maps import INPUTS, MapSpec
 from .pipeline import RunConfig, dataset_tag, run, run_name
 from .protocol import Protocol
@@ -137,12 +138,17 @@ def run_map_task(task: MapTask) -> str:
 
 
 def run_cell(cell: Cell) -> str:
-    """Run one cell unless it is already finished."""
+    """Run one cell unless it is already finished; a claim on its folder (shared by every
+    worker that sees the folder) makes racing workers compute it once."""
     if is_finished(cell):
         return cell.out_dir
-    config = RunConfig(descriptor=cell.descriptor, protocol=cell.protocol, dataset=cell.dataset,
-                       sequences=cell.sequences, matcher=cell.matcher, frames=cell.frames)
-    run(config, cell.out_dir, command=cell.command)
+    with claim(cell.out_dir, lambda: is_finished(cell)) as mine:
+        if not mine:
+            log.info("cell %s was finished by another worker", cell.label)
+            return cell.out_dir
+        config = RunConfig(descriptor=cell.descriptor, protocol=cell.protocol, dataset=cell.dataset,
+                           sequences=cell.sequences, matcher=cell.matcher, frames=cell.frames)
+        run(config, cell.out_dir, command=cell.command)
     return cell.out_dir
 
 

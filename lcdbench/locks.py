@@ -174,6 +174,13 @@ def _take_over(path: Path, seen: LockInfo | None, stale_after_s: float) -> bool:
             pass
 
 
+def _remove_if_empty(folder: Path) -> None:
+    try:
+        folder.rmdir()
+    except OSError:
+        pass
+
+
 @contextmanager
 def claim(
     folder: str | Path,
@@ -193,6 +200,7 @@ def claim(
     if heartbeat_s >= stale_after_s:
         raise ValueError("heartbeat_s must be shorter than stale_after_s")
     folder = Path(folder)
+    created_folder = not folder.exists()
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / LOCK_NAME
     start = time.monotonic()
@@ -215,6 +223,8 @@ def claim(
                     yield True
             finally:
                 held.release()
+                if created_folder:
+                    _remove_if_empty(folder)
             return
         if not waited:
             log.info("%s is claimed by another worker; waiting for it", folder)

@@ -137,3 +137,13 @@ def test_done_folder_is_not_claimed(tmp_path: Path) -> None:
     with claim(tmp_path / "cell", lambda: True) as mine:
         assert not mine
     assert not (tmp_path / "cell" / LOCK_NAME).exists()
+
+
+def test_folder_created_for_a_claim_that_wrote_nothing_is_removed(tmp_path: Path) -> None:
+    with pytest.raises(RuntimeError):
+        with claim(tmp_path / "a" / "cell", lambda: False):
+            raise RuntimeError("failed before writing anything")
+    assert not (tmp_path / "a" / "cell").exists()
+    with claim(tmp_path / "b", lambda: False):
+        (tmp_path / "b" / "result.json").write_text("{}")
+    assert (tmp_path / "b" / "result.json").exists()
