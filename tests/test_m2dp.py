@@ -1,0 +1,148 @@
+"""M2DP: the authors' signature matrix, the 192-d [u1; v1] signature, rotation invariance."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lcdbench import registry
+from lcdbench.descriptors.m2dp import M2DP, _principal_frame
+from lcdbench.errors import ConfigError
+from lcdbench.maps import MapBatch
+
+
+def batch(*clouds: np.ndarray) -> MapBatch:
+    """A MapBatch holding only the points input."""
+    sizes = [len(c) for c in clouds]
+    return MapBatch(
+        points=np.concatenate([np.asarray(c, np.float32)[:, :3] for c in clouds]),
+        points_offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+    )
+
+
+def scene(seed: int, n: int = 4000) -> np.ndarray:
+    """Ground and a dozen boxes of random size around the sensor."""
+    rng = np.random.default_rng(seed)
+    g = rng.uniform(-40, 40, (n // 2, 2))
+    ground = np.c_[g, np.full(len(g), -1.7) + rng.normal(0, 0.05, len(g))]
+    boxes = []
+    for _ in range(12):
+        centre, half, top, m = rng.uniform(-40, 40, 2), rng.uniform(1, 6, 2), rng.uniform(0.5, 12), n // 24
+        boxes.append(np.c_[centre + rng.uniform(-half, half, (m, 2)), rng.uniform(-1.7, top - 1.7, m)])
+    return np.concatenate([ground, *boxes]).astype(np.float32)
+
+
+def reference_signature_matrix(data: np.ndarray) -> np.ndarray:
+    """GetSignatureMatrix of M2DP.m with CountVote2D.c's bin search, in double precision,
+    on an already centred and PCA-aligned cloud."""
+    num_t, num_r = 16, 8
+    max_rho = np.sqrt((data**2).sum(1).max())
+    theta_list = np.linspace(-np.pi, np.pi, num_t + 1)
+    rho_list = np.linspace(0, np.sqrt(max_rho), num_r + 1) ** 2
+    rho_list[-1] += 0.001
+    rows = []
+    for azm in np.linspace(-np.pi / 2, np.pi / 2, 4):
+        for elv in np.linspace(0, np.pi / 2, 16):
+            vec_n = np.array([np.cos(elv) * np.cos(azm), np.cos(elv) * np.sin(azm), np.sin(elv)])
+            px = np.array([1.0, 0, 0]) - vec_n[0] * vec_n
+            py = np.cross(vec_n, px)
+            x, y = data @ px, data @ py
+            theta, rho = np.arctan2(y, x), np.hypot(x, y)
+            it = np.array([next((i for i in range(num_t - 1) if t < theta_list[i + 1]), num_t - 1) for t in theta])
+            ir = np.array([next((i for i in range(num_r - 1) if r < rho_list[i + 1]), num_r - 1) for r in rho])
+            rows.append(np.bincount(ir * num_t + it, minlength=num_t * num_r) / len(data))
+    return np.array(rows)
+
+
+def random_rotation(seed: int) -> np.ndarray:
+    q, r = np.linalg.qr(np.random.default_rng(seed).normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+def test_registered_and_shape() -> None:
+    m = registry.create("descriptor", "m2dp")
+    assert isinstance(m, M2DP) and m.inputs == ("points",)
+    f = m.describe(batch(scene(0), scene(1)))
+    assert f.shape == (2, 192) and f.dtype == np.float32
+    # [u1; v1]: two unit vectors, sign fixed so the (non-negative) Perron vectors come out >= 0
+    assert np.linalg.norm(f[:, :64], axis=1) == pytest.approx(1.0, abs=1e-5)
+    assert np.linalg.norm(f[:, 64:], axis=1) == pytest.approx(1.0, abs=1e-5)
+    assert (f > -1e-6).all()
+
+
+def test_signature_matrix_matches_the_reference() -> None:
+    cloud = scene(2, n=1200)
+    m = M2DP()
+    a = m.signature_matrix(cloud)
+    want = reference_signature_matrix(_principal_frame(cloud.astype(np.float64)))
+    assert a.shape == (64, 128)
+    assert a.sum(1) == pytest.approx(1.0)
+    # float32 binning may move a point lying within rounding of a bin edge
+    assert np.abs(a - want).sum() * len(cloud) <= 4
+    u, _, vt = np.linalg.svd(want)
+    ref = np.concatenate([u[:, 0], vt[0]])
+    ref *= np.sign(ref.sum())
+    assert m.signature(cloud) == pytest.approx(ref, abs=1e-3)
+
+
+def test_principal_frame() -> None:
+    rng = np.random.default_rng(3)
+    p = rng.normal(size=(500, 3)) * [9.0, 3.0, 1.0] + [4, 5, 6]
+    p[:, 0] += rng.exponential(3.0, 500)  # skew, so the axis signs are defined
+    p[:, 1] += rng.exponential(1.0, 500)
+    d = _principal_frame(p)
+    assert d.mean(0) == pytest.approx(0.0, abs=1e-9)
+    cov = np.cov(d.T)
+    assert np.abs(cov - np.diag(np.diag(cov))).max() < 1e-8
+    assert cov[0, 0] > cov[1, 1] > cov[2, 2]
+    assert (d[:, :2] ** 3).sum(0).min() > 0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_rotation_invariant(seed: int) -> None:
+    m = M2DP()
+    cloud = scene(10 + seed)
+    r = random_rotation(seed)
+    c, s = np.cos(2.0 + seed), np.sin(2.0 + seed)
+    rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    moved = [(cloud.astype(np.float64) @ q.T + [3.0, -7.0, 1.0]).astype(np.float32) for q in (r, rz)]
+    f = m.describe(batch(cloud, *moved, scene(20 + seed)))
+    d = m.distance(f[:1], f)[0]
+    assert d[1] < 1e-4 and d[2] < 1e-4, d
+    assert d[3] > 100 * max(d[1], d[2], 1e-6), d
+
+
+def test_small_and_nan_frames() -> None:
+    m = M2DP()
+    cloud = scene(4)
+    dirty = np.concatenate([cloud, np.full((5, 3), np.nan, np.float32)])
+    f = m.describe(batch(cloud, np.zeros((0, 3)), cloud[:2], dirty))
+    assert not f[1].any() and not f[2].any()
+    assert f[3] == pytest.approx(f[0])
+    assert m.distance(f[1:2], f[:1])[0, 0] == pytest.approx(2.0, abs=1e-5)
+
+
+def test_other_sizes() -> None:
+    m = M2DP({"num_azimuths": 2, "num_elevations": 3, "num_angle_bins": 4, "num_radius_bins": 5})
+    assert m.describe(batch(scene(5))).shape == (1, 2 * 3 + 4 * 5)
+
+
+@pytest.mark.parametrize("conf", [{"num_azimuths": 0}, {"num_radius_bins": 2.0}, {"num_angle_bins": True}, {"bins": 3}])
+def test_bad_conf(conf: dict) -> None:
+    with pytest.raises(ConfigError):
+        M2DP(conf)
+
+
+def test_kitti_consecutive_scans_are_closer(kitti_root: Path) -> None:
+    velo = kitti_root / "sequences" / "00" / "velodyne"
+    paths = [velo / f"{i:06d}.bin" for i in (94, 95, 198)]
+    if not all(p.exists() for p in paths):
+        pytest.skip("KITTI scans 94/95/198 of sequence 00 are not present")
+    scans = [np.fromfile(p, np.float32).reshape(-1, 4)[:, :3] for p in paths]
+    m = M2DP()
+    f = m.describe(batch(*scans))
+    d = m.distance(f[:1], f[1:])[0]
+    assert d[0] < d[1], d
