@@ -166,6 +166,14 @@ def corrupt_truncate(path: Path) -> None:
     path.write_bytes(data[: len(data) // 2])
 
 
+def corrupt_points(path: Path) -> None:
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["cell_rel"] = arrays["cell_rel"].copy()
+    arrays["cell_rel"][0, 0] += 1
+    atomic_savez(path, **arrays)
+
+
 def corrupt_keys(path: Path) -> None:
     atomic_savez(path, top_view=np.zeros((1, 2, 2), np.uint8))
 
@@ -189,7 +197,7 @@ def corrupt_empty(path: Path) -> None:
     path.write_bytes(b"")
 
 
-@pytest.mark.parametrize("corrupt", [corrupt_truncate, corrupt_keys, corrupt_checksum, corrupt_shape, corrupt_empty])
+@pytest.mark.parametrize("corrupt", [corrupt_truncate, corrupt_keys, corrupt_checksum, corrupt_points, corrupt_shape, corrupt_empty])
 def test_corrupt_entry_is_rebuilt_with_a_warning(corrupt, caplog):
     seq = BoxSequence(n=3)
     vps = {"ref": viewpoints(seq)}

@@ -60,7 +60,7 @@ def extract_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spec: Ma
     stored: dict[str, ViewMaps] = {}
     if cache:
         for name in vps:
-            hit = load_entry(paths[name], metas[name], spec, vps[name])
+            hit = load_entry(paths[name], metas[name], spec, vps[name], inputs)
             if hit is not None:
                 stored[name] = hit
     todo = {name: vps[name] for name in vps if name not in stored}
@@ -92,10 +92,10 @@ def build_view_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spec:
         mapper.insert(sequence.points(i), poses[i])
         keys = mapper.occupied_keys()
         for name, vp in viewpoints.items():
-            top, vox, near = cut_view(keys, res, radius, vp[i], sensor_z[i], spec)
+            top, vox, near = cut_view(keys, anchors[i], res, radius, vp[i], sensor_z[i], spec)
             tops[name][i] = top
             voxs[name][i] = np.packbits(vox.reshape(-1))
-            cells[name].append(near - anchors[i])
+            cells[name].append(near)
     out = {}
     for name, vp in viewpoints.items():
         rel = np.concatenate(cells[name]) if cells[name] else np.zeros((0, 3), np.int64)

@@ -22,7 +22,7 @@ import numpy as np
 from ..frames import hash_arrays
 from ..maps import MapBatch, MapSpec
 from ..storage import atomic_savez, cache_dir
-from .extract import to_view_frame
+from .extract import to_view_frame, view_base
 
 log = logging.getLogger(__name__)
 
@@ -30,6 +30,12 @@ log = logging.getLogger(__name__)
 MAPS_VERSION = 1
 
 _ARRAYS = ("top_view", "voxels_packed", "cell_rel", "cell_offsets", "anchors", "sensor_z", "viewpoints")
+#: The stored arrays each input is made from (viewpoints are always read, to check them).
+_NEEDS = {
+    "top_view": ("top_view",),
+    "voxels": ("voxels_packed",),
+    "points": ("cell_rel", "cell_offsets", "anchors", "sensor_z"),
+}
 
 
 def maps_dir() -> Path:
@@ -55,29 +61,30 @@ def entry_key(meta: dict[str, Any]) -> str:
 
 @dataclass
 class ViewMaps:
-    """The maps of one viewpoint set as stored: n frames, m occupied cells in all."""
+    """The maps of one viewpoint set as stored: n frames, m occupied cells in all. Read from the
+    cache, only the arrays the requested inputs need are loaded (the others are None)."""
 
-    top_view: np.ndarray  # (n, H, W) uint8
-    voxels_packed: np.ndarray  # (n, ceil(X*Y*Z / 8)) uint8
-    cell_rel: np.ndarray  # (m, 3) int16: cell key minus the frame's anchor
-    cell_offsets: np.ndarray  # (n + 1,) int64
-    anchors: np.ndarray  # (n, 3) int64: the sensor's cell key of each frame
-    sensor_z: np.ndarray  # (n,) float64
+    top_view: np.ndarray | None  # (n, H, W) uint8
+    voxels_packed: np.ndarray | None  # (n, ceil(X*Y*Z / 8)) uint8
+    cell_rel: np.ndarray | None  # (m, 3) int16: cell key minus the frame's anchor
+    cell_offsets: np.ndarray | None  # (n + 1,) int64
+    anchors: np.ndarray | None  # (n, 3) int64: the sensor's cell key of each frame
+    sensor_z: np.ndarray | None  # (n,) float64: the true pose's sensor height
     viewpoints: np.ndarray  # (n, 3) float64
 
-    def checksum(self) -> str:
-        """Digest of every array."""
-        return hash_arrays(*(getattr(self, k) for k in _ARRAYS))
+    def checksums(self) -> dict[str, str]:
+        """Digest of each array."""
+        return {k: hash_arrays(getattr(self, k)) for k in _ARRAYS}
 
     def to_batch(self, inputs: tuple[str, ...], spec: MapSpec, res: float) -> MapBatch:
         """A MapBatch with the requested inputs."""
         out = MapBatch()
-        n = self.top_view.shape[0]
+        n = self.viewpoints.shape[0]
         if "top_view" in inputs:
             out.top_view = self.top_view
         if "voxels" in inputs:
             bits = int(np.prod(spec.voxel_shape))
-            out.voxels = np.unpackbits(self.voxels_packed, axis=1, count=bits).astype(bool).reshape(n, *spec.voxel_shape)
+            out.voxels = np.unpackbits(self.voxels_packed, axis=1, count=bits).view(bool).reshape(n, *spec.voxel_shape)
         if "points" in inputs:
             out.points = cells_to_points(self.cell_rel, self.cell_offsets, self.anchors, self.sensor_z, self.viewpoints, res)
             out.points_offsets = self.cell_offsets.copy()
@@ -88,26 +95,29 @@ def cells_to_points(rel: np.ndarray, offsets: np.ndarray, anchors: np.ndarray, s
                     viewpoints: np.ndarray, res: float) -> np.ndarray:
     """Cell centres (m, 3) float32 in each frame's viewpoint frame, from stored cell keys."""
     counts = np.diff(offsets)
-    frame = np.repeat(np.arange(len(counts)), counts)
-    keys = rel.astype(np.int64) + anchors[frame]
-    vp = viewpoints[frame]
-    x, y, z = to_view_frame(keys, res, vp[:, 0], vp[:, 1], vp[:, 2], sensor_z[frame])
+    base = np.repeat(view_base(anchors, res, viewpoints, sensor_z), counts, axis=0)
+    cos = np.repeat(np.cos(viewpoints[:, 2]).astype(np.float32), counts)
+    sin = np.repeat(np.sin(viewpoints[:, 2]).astype(np.float32), counts)
+    x, y, z = to_view_frame(rel, res, base, cos, sin)
     return np.stack([x, y, z], axis=1)
 
 
 def save_entry(path: Path, meta: dict[str, Any], maps: ViewMaps) -> None:
-    """Write an entry atomically."""
+    """Write an entry atomically (all arrays, the meta and a checksum per array)."""
     arrays = {k: getattr(maps, k) for k in _ARRAYS}
-    atomic_savez(path, meta=np.array(json.dumps(meta, sort_keys=True)), checksum=np.array(maps.checksum()), **arrays)
+    atomic_savez(path, meta=np.array(json.dumps(meta, sort_keys=True)),
+                 checksums=np.array(json.dumps(maps.checksums(), sort_keys=True)), **arrays)
 
 
-def load_entry(path: Path, meta: dict[str, Any], spec: MapSpec, viewpoints: np.ndarray) -> ViewMaps | None:
-    """The entry at `path` when present and sound; None when absent; a corrupt one is logged
-    and None returned (the caller rebuilds it and replaces the file atomically)."""
+def load_entry(path: Path, meta: dict[str, Any], spec: MapSpec, viewpoints: np.ndarray,
+               inputs: tuple[str, ...] = tuple(_NEEDS)) -> ViewMaps | None:
+    """The arrays of the entry at `path` that `inputs` need, when present and sound; None when
+    absent; a corrupt one is logged and None returned (the caller rebuilds it and replaces the
+    file atomically)."""
     if not path.exists():
         return None
     try:
-        maps = _read(path, meta, spec, np.asarray(viewpoints, np.float64))
+        maps = _read(path, meta, spec, np.asarray(viewpoints, np.float64), inputs)
     except Exception as e:  # any failure to read means the entry cannot be trusted
         log.warning("map cache entry %s is corrupt (%s); rebuilding it", path, e)
         return None
@@ -119,36 +129,42 @@ class _Corrupt(Exception):
     pass
 
 
-def _read(path: Path, meta: dict[str, Any], spec: MapSpec, viewpoints: np.ndarray) -> ViewMaps:
+def _read(path: Path, meta: dict[str, Any], spec: MapSpec, viewpoints: np.ndarray,
+          inputs: tuple[str, ...]) -> ViewMaps:
+    wanted = ["viewpoints"] + [a for i in _NEEDS if i in inputs for a in _NEEDS[i]]
     with np.load(path, allow_pickle=False) as z:
         names = set(z.files)
-        want = set(_ARRAYS) | {"meta", "checksum"}
+        want = set(_ARRAYS) | {"meta", "checksums"}
         if names != want:
             raise _Corrupt(f"keys {sorted(names)} instead of {sorted(want)}")
-        stored_meta = json.loads(str(z["meta"]))
-        if stored_meta != json.loads(json.dumps(meta, sort_keys=True)):
+        if json.loads(str(z["meta"])) != json.loads(json.dumps(meta, sort_keys=True)):
             raise _Corrupt("its key does not match its contents")
-        checksum = str(z["checksum"])
-        maps = ViewMaps(**{k: z[k] for k in _ARRAYS})
+        sums = json.loads(str(z["checksums"]))
+        arrays = {k: z[k] for k in wanted}  # the zip's CRC is checked on each read
+    for k, a in arrays.items():
+        if hash_arrays(a) != sums.get(k):
+            raise _Corrupt(f"checksum mismatch in {k}")
     n = viewpoints.shape[0]
     H, W = spec.top_view_shape
     nbytes = (int(np.prod(spec.voxel_shape)) + 7) // 8
-    m = maps.cell_rel.shape[0] if maps.cell_rel.ndim == 2 else -1
-    checks = [
-        (maps.top_view.shape == (n, H, W) and maps.top_view.dtype == np.uint8, "top_view"),
-        (maps.voxels_packed.shape == (n, nbytes) and maps.voxels_packed.dtype == np.uint8, "voxels"),
-        (maps.cell_rel.ndim == 2 and maps.cell_rel.shape[1] == 3 and maps.cell_rel.dtype.kind == "i", "cell_rel"),
-        (maps.cell_offsets.shape == (n + 1,) and maps.cell_offsets.dtype == np.int64, "cell_offsets"),
-        (maps.anchors.shape == (n, 3) and maps.anchors.dtype == np.int64, "anchors"),
-        (maps.sensor_z.shape == (n,) and maps.sensor_z.dtype == np.float64, "sensor_z"),
-        (maps.viewpoints.shape == viewpoints.shape and np.array_equal(maps.viewpoints, viewpoints), "viewpoints"),
-    ]
-    for ok, what in checks:
-        if not ok:
-            raise _Corrupt(f"bad {what}")
-    off = maps.cell_offsets
-    if off[0] != 0 or off[-1] != m or (np.diff(off) < 0).any():
-        raise _Corrupt("bad cell_offsets")
-    if maps.checksum() != checksum:
-        raise _Corrupt("checksum mismatch")
-    return maps
+    shapes = {
+        "viewpoints": ((n, 3), "f8"),
+        "top_view": ((n, H, W), "u1"),
+        "voxels_packed": ((n, nbytes), "u1"),
+        "cell_offsets": ((n + 1,), "i8"),
+        "anchors": ((n, 3), "i8"),
+        "sensor_z": ((n,), "f8"),
+    }
+    for k, a in arrays.items():
+        if k == "cell_rel":
+            if a.ndim != 2 or a.shape[1] != 3 or a.dtype.kind != "i":
+                raise _Corrupt(f"cell_rel has shape {a.shape} and dtype {a.dtype}")
+        elif a.shape != shapes[k][0] or a.dtype != np.dtype(shapes[k][1]):
+            raise _Corrupt(f"{k} has shape {a.shape} and dtype {a.dtype}, expected {shapes[k][0]} {shapes[k][1]}")
+    if not np.array_equal(arrays["viewpoints"], viewpoints):
+        raise _Corrupt("its viewpoints differ from the requested ones")
+    if "cell_rel" in arrays:
+        off = arrays["cell_offsets"]
+        if off[0] != 0 or off[-1] != arrays["cell_rel"].shape[0] or (np.diff(off) < 0).any():
+            raise _Corrupt("bad cell_offsets")
+    return ViewMaps(**{k: arrays.get(k) for k in _ARRAYS})

@@ -31,23 +31,40 @@ import numpy as np
 from ..maps import MapSpec
 
 
-def to_view_frame(keys: np.ndarray, res: float, x0, y0, heading, sensor_z) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Centres of integer cell keys (m, 3) in the viewpoint frame, as x, y, z float32 arrays;
-    the viewpoint (x0, y0, heading) and sensor_z are scalars or per-key arrays (m,)."""
-    k = np.asarray(keys)
-    c = np.cos(heading).astype(np.float32) if np.ndim(heading) else np.float32(math.cos(heading))
-    s = np.sin(heading).astype(np.float32) if np.ndim(heading) else np.float32(math.sin(heading))
-    dx = ((k[:, 0] + 0.5) * res - x0).astype(np.float32)
-    dy = ((k[:, 1] + 0.5) * res - y0).astype(np.float32)
-    z = ((k[:, 2] + 0.5) * res - sensor_z).astype(np.float32)
+def to_view_frame(rel: np.ndarray, res: float, base: np.ndarray, cos: np.ndarray | float,
+                  sin: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centres of cells in a viewpoint frame, as x, y, z float32 arrays.
+
+    rel (m, 3): integer cell keys relative to an anchor cell; base: anchor * res - (x0, y0,
+    sensor_z), (3,) or per cell (m, 3); cos, sin: of the heading, scalars or per cell (m,).
+    Small relative keys keep every step exact or float32-rounded the same way each time.
+    """
+    base = np.asarray(base, np.float32)
+    half, r = np.float32(0.5), np.float32(res)
+    f = rel.astype(np.float32)
+    dx = (f[:, 0] + half) * r + base[..., 0]
+    dy = (f[:, 1] + half) * r + base[..., 1]
+    z = (f[:, 2] + half) * r + base[..., 2]
+    c, s = np.float32(cos) if np.ndim(cos) == 0 else cos, np.float32(sin) if np.ndim(sin) == 0 else sin
     return c * dx + s * dy, c * dy - s * dx, z
 
 
-def cut_view(keys: np.ndarray, res: float, radius: float, viewpoint: np.ndarray, sensor_z: float,
-             spec: MapSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Top view (H, W) uint8, voxels (X, Y, Z) bool and the keys (k, 3) of the occupied cells
-    within `radius` of the viewpoint, from the occupied cell keys (m, 3) of the local map."""
-    x, y, z = to_view_frame(keys, res, float(viewpoint[0]), float(viewpoint[1]), float(viewpoint[2]), float(sensor_z))
+def view_base(anchor: np.ndarray, res: float, viewpoint: np.ndarray, sensor_z: np.ndarray | float) -> np.ndarray:
+    """anchor * res - (x0, y0, sensor_z), per frame: anchors (..., 3), viewpoints (..., 3)."""
+    vp = np.asarray(viewpoint, np.float64)
+    sz = np.broadcast_to(np.asarray(sensor_z, np.float64), vp.shape[:-1])
+    target = np.stack([vp[..., 0], vp[..., 1], sz], axis=-1)
+    return (np.asarray(anchor, np.float64) * res - target).astype(np.float32)
+
+
+def cut_view(keys: np.ndarray, anchor: np.ndarray, res: float, radius: float, viewpoint: np.ndarray,
+             sensor_z: float, spec: MapSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Top view (H, W) uint8, voxels (X, Y, Z) bool and the keys (k, 3) relative to `anchor`
+    of the occupied cells within `radius` of the viewpoint, from the occupied cell keys (m, 3)
+    of the local map; `anchor` is a cell key near the robot (its sensor cell)."""
+    rel = keys - np.asarray(anchor, np.int64)
+    th = float(viewpoint[2])
+    x, y, z = to_view_frame(rel, res, view_base(anchor, res, viewpoint, sensor_z), math.cos(th), math.sin(th))
     e = np.float32(spec.extent_xy_m)
     z0, z1 = (np.float32(v) for v in spec.z_range_m)
     near = x * x + y * y <= np.float32(radius * radius)
@@ -70,4 +87,4 @@ def cut_view(keys: np.ndarray, res: float, radius: float, viewpoint: np.ndarray,
     col[(fr[ok].astype(np.int64) * W + fc[ok].astype(np.int64)) * levels + fl[ok].astype(np.int64)] = True
     counts = col.reshape(H, W, levels).sum(axis=2, dtype=np.int32)
     top = ((counts * 255 + levels // 2) // levels).astype(np.uint8)
-    return top, vox.reshape(X, Y, Z), keys[near]
+    return top, vox.reshape(X, Y, Z), rel[near]
