@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -130,3 +132,50 @@ def test_bad_conf_is_a_config_error():
         LocalMapper({"z_window_m": (1.0, 5.0)})
     with pytest.raises(ConfigError):
         LocalMapper().insert(np.zeros((5, 2), np.float32), np.eye(4))
+
+
+def _kitti_velo_poses(kitti: Path, frames: list[int]) -> list[np.ndarray]:
+    """LiDAR-to-world poses (world = the LiDAR frame of frame 0, z up) of KITTI 00 frames."""
+    calib = {}
+    for line in (kitti / "calib" / "calib_00-02.txt").read_text().splitlines():
+        key, _, vals = line.partition(":")
+        calib[key] = np.array(vals.split(), float)
+    tr = np.vstack([calib["Tr"].reshape(3, 4), [0, 0, 0, 1]])
+    cam = np.loadtxt(kitti / "poses" / "00.txt")
+    out = []
+    for f in frames:
+        p = np.vstack([cam[f].reshape(3, 4), [0, 0, 0, 1]])
+        out.append(np.linalg.inv(tr) @ p @ tr)
+    return out
+
+
+def test_occupied_cells_agree_with_real_octomap(kitti_root):
+    """Same two real scans into pyoctomap and LocalMapper at 0.5 m: the occupied cells match."""
+    pyoctomap = pytest.importorskip("pyoctomap")
+    frames = [94, 95]
+    poses = _kitti_velo_poses(kitti_root, frames)
+    scans = [np.fromfile(kitti_root / "sequences" / "00" / "velodyne" / f"{f:06d}.bin", np.float32).reshape(-1, 4)
+             for f in frames]
+    m = LocalMapper()
+    tree = pyoctomap.OcTree(m.res)
+    for s, p in zip(scans, poses):
+        tree.insertPointCloud(s[:, :3].astype(np.float64) @ p[:3, :3].T + p[:3, 3], p[:3, 3], max_range=-1.0)
+        m.insert(s, p)
+    ref = set()
+    for leaf in tree.begin_leafs():
+        if tree.isNodeOccupied(leaf):
+            size = leaf.getSize()
+            n = int(round(size / m.res))
+            lo = np.floor((np.array(leaf.getCoordinate()) - size / 2) / m.res + 1e-6).astype(int)
+            ref.update((lo[0] + i, lo[1] + j, lo[2] + k) for i in range(n) for j in range(n) for k in range(n))
+    ref_keys = np.array(sorted(ref))
+    c = (ref_keys + 0.5) * m.res
+    sensor = poses[-1][:3, 3]
+    z0, z1 = m.conf["z_window_m"]
+    inside = (np.hypot(c[:, 0] - sensor[0], c[:, 1] - sensor[1]) <= m.radius) & (c[:, 2] - sensor[2] >= z0) \
+        & (c[:, 2] - sensor[2] < z1 - m.res)
+    ref = {tuple(k) for k in ref_keys[inside]}
+    ours = {tuple(k) for k in m.occupied_keys()}
+    jaccard = len(ref & ours) / len(ref | ours)
+    assert len(ref) > 3000
+    assert jaccard > 0.95, f"occupied cells: octomap {len(ref)}, ours {len(ours)}, jaccard {jaccard:.3f}"
