@@ -1,0 +1,123 @@
+"""The `sim` dataset: the embedded LiDAR simulator (SIMULATED data), lcdbench's default.
+
+`--dataset sim` has sequences "00".."10" (01-08 training, 00, 09, 10 testing; lengths in
+lcdbench.sim.config.SEQUENCES). `sim:frames=N` keeps only the first N frames of each sequence
+(the same frames, bit for bit, as the full sequence's).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections import OrderedDict
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..frames import Dataset, Sequence
+from ..sim import config as C
+from ..sim.scenario import Scenario, procedural
+
+log = logging.getLogger(__name__)
+
+_CASTERS: OrderedDict[str, object] = OrderedDict()
+_CASTERS_MAX = 2
+_LOCK = threading.Lock()
+
+
+def _caster(scenario: Scenario, sensor: C.SensorConfig):
+    """The LidarSim of a scenario's world, shared by sequences with the same world."""
+    from ..sim.sensor import LidarSim
+
+    key = scenario.world_key + repr(sensor)
+    with _LOCK:
+        if key in _CASTERS:
+            _CASTERS.move_to_end(key)
+            return _CASTERS[key]
+    sim = LidarSim(scenario.build_world(), sensor)
+    with _LOCK:
+        _CASTERS[key] = sim
+        while len(_CASTERS) > _CASTERS_MAX:
+            _CASTERS.popitem(last=False)
+    return sim
+
+
+class SimSequence(Sequence):
+    """A simulated sequence: poses known up front, scans ray-cast on demand (deterministic:
+    the noise of frame i is seeded by (sequence, i), so random access gives the same bytes)."""
+
+    def __init__(self, seq_id: str, scenario: Scenario, sensor: C.SensorConfig = C.SENSOR) -> None:
+        self.id = seq_id
+        self.scenario = scenario
+        self.sensor = sensor
+        self._sim = None
+
+    @property
+    def poses(self) -> np.ndarray:
+        return self.scenario.poses
+
+    @property
+    def times(self) -> np.ndarray:
+        return self.scenario.times
+
+    def identity(self) -> str:
+        return self.scenario.identity()
+
+    @property
+    def lidar(self):
+        """The ray caster of this sequence's world (built on first use)."""
+        if self._sim is None:
+            self._sim = _caster(self.scenario, self.sensor)
+        return self._sim
+
+    def points(self, i: int) -> np.ndarray:
+        n = len(self)
+        if not -n <= i < n:
+            raise IndexError(f"frame {i} out of range for sim sequence {self.id} ({n} frames)")
+        i %= n
+        rng = C.rng(C.STREAM_NOISE, self.scenario.noise_seed, i)
+        return self.lidar.scan(self.poses[i], rng)
+
+    def ranges(self, i: int) -> np.ndarray:
+        """Noise-free range of every beam of frame i (inf: no return), for checks."""
+        return self.lidar.ranges(self.poses[i])
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_sim"] = None
+        return state
+
+
+def _parse_arg(arg: str | None) -> dict[str, int]:
+    out: dict[str, int] = {}
+    if not arg:
+        return out
+    for item in arg.split(","):
+        key, sep, val = item.partition("=")
+        if key.strip() != "frames" or not sep:
+            raise ConfigError(f"sim dataset: unknown option {item!r} (known: frames=N)")
+        try:
+            out["frames"] = int(val)
+        except ValueError:
+            raise ConfigError(f"sim dataset: frames must be an integer, got {val!r}") from None
+        if out["frames"] < 1:
+            raise ConfigError("sim dataset: frames must be >= 1")
+    return out
+
+
+class SimDataset(Dataset):
+    """The embedded simulator: a procedural city per sequence scanned by a simulated HDL-64E."""
+
+    name = "sim"
+
+    def __init__(self, arg: str | None = None) -> None:
+        super().__init__(arg)
+        self.options = _parse_arg(arg)
+
+    def sequences(self) -> list[str]:
+        return list(C.SEQUENCES)
+
+    def open(self, sequence: str) -> SimSequence:
+        if sequence not in C.SEQUENCES:
+            raise ConfigError(f"sim dataset has no sequence {sequence!r}; known: {', '.join(C.SEQUENCES)}")
+        return SimSequence(sequence, procedural(sequence, frames=self.options.get("frames")))

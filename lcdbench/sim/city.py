@@ -1,0 +1,326 @@
+"""What the simulated city is made of: buildings, walls, trees, poles, signs and parked cars
+placed along the streets, and the ground's reflectance.
+
+Each stretch of street side (80-200 m) gets a character (houses, apartment blocks with
+courtyards, commercial, park, walls, industrial), so that places differ from each other.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from scipy.ndimage import gaussian_filter
+
+from .config import CityConfig
+from .placer import CAR, FREE, SIDEWALK, SOLID, THIN, Part, Placer, StreetSide
+from .world import World
+
+log = logging.getLogger(__name__)
+
+#: Reflectance ranges of the materials (KITTI-like values in 0..1).
+REFL = {
+    "facade": (0.12, 0.45), "roof": (0.08, 0.3), "glass": (0.02, 0.08), "wall": (0.2, 0.45),
+    "leaf": (0.2, 0.45), "trunk": (0.2, 0.35), "pole": (0.3, 0.5), "sign": (0.85, 0.99),
+    "car": (0.05, 0.55), "hedge": (0.15, 0.3), "sidewalk": (0.3, 0.36), "fence": (0.06, 0.2),
+}
+#: Ground reflectance: asphalt, centre line, sidewalk, verge; and the texture amplitude.
+GROUND_REFL = {"asphalt": 0.27, "marking": 0.6, "sidewalk": 0.33, "verge": 0.22, "texture": 0.05}
+#: Street-side characters and their probabilities.
+CHARACTERS = {"houses": 0.3, "apartments": 0.3, "commercial": 0.12, "park": 0.1, "wall": 0.08, "industrial": 0.1}
+CHUNK_M = (80.0, 200.0)
+
+
+def _r(rng: np.random.Generator, mat: str) -> float:
+    return float(rng.uniform(*REFL[mat]))
+
+
+class _City:
+    """World generation state: the placer, the config and the random stream."""
+
+    def __init__(self, placer: Placer, conf: CityConfig, rng: np.random.Generator) -> None:
+        self.p, self.conf, self.rng = placer, conf, rng
+        self.hw, self.sw = conf.road_half_width_m, conf.sidewalk_m
+        self.lot = self.hw + self.sw  # where private land starts
+
+    def u(self, a: float, b: float) -> float:
+        return float(self.rng.uniform(a, b))
+
+    # -- objects --------------------------------------------------------------------------
+    def tree(self, side: StreetSide, s: float, v: float, trunk_dmin: float, scale: float = 1.0) -> bool:
+        """A trunk with a crown of three stacked cylinders (roughly an ellipsoid)."""
+        rt = self.u(0.12, 0.25) * scale
+        th = self.u(2.0, 3.5) * scale
+        rc = self.u(1.5, 3.5) * scale
+        ch = self.u(3.0, 7.0) * scale
+        leaf = _r(self.rng, "leaf")
+        crown = dict(check=True, mark=False, allow=(FREE, SIDEWALK, THIN, CAR), dmin=self.hw - 2.0)
+        parts = [
+            Part("cyl", 0, 0, rt, rt, 0.0, th + 0.3 * ch, _r(self.rng, "trunk"), allow=(FREE, SIDEWALK)),
+            Part("cyl", 0, 0, rc * 0.7, rc, th, th + 0.25 * ch, leaf, **crown),
+            Part("cyl", 0, 0, rc, rc, th + 0.25 * ch, th + 0.7 * ch, leaf, **crown),
+            Part("cyl", 0, 0, rc * 0.6, rc, th + 0.7 * ch, th + ch, leaf, **crown),
+        ]
+        return self.p.place(side, s, v, parts, trunk_dmin, THIN)
+
+    def bush(self, side: StreetSide, s: float, v: float) -> bool:
+        r = self.u(0.5, 1.3)
+        return self.p.place(side, s, v, [Part("cyl", 0, 0, r, r, 0.0, self.u(0.6, 1.6), _r(self.rng, "hedge"))],
+                            self.lot, THIN)
+
+    def car(self, side: StreetSide, s: float, v: float, yaw: float = 0.0, dmin: float | None = None) -> bool:
+        """A parked car: body box on wheels' clearance plus a glassy cabin (vans sometimes)."""
+        van = self.rng.random() < 0.15
+        ln = self.u(4.8, 5.6) if van else self.u(3.9, 4.8)
+        wd = self.u(1.8, 2.0) if van else self.u(1.68, 1.88)
+        body = self.u(0.65, 0.85)
+        top = self.u(1.9, 2.3) if van else self.u(1.35, 1.6)
+        paint = _r(self.rng, "car")
+        parts = [Part("box", 0, 0, ln / 2, wd / 2, 0.28, 0.28 + body, paint)]
+        if van:
+            parts.append(Part("box", 0.1 * ln, 0, ln * 0.4, wd / 2 - 0.04, 0.28 + body, top, paint, check=False, mark=False))
+        else:
+            parts.append(Part("box", -0.06 * ln, 0, ln * 0.27, wd / 2 - 0.1, 0.28 + body, top,
+                              _r(self.rng, "glass"), check=False, mark=False))
+        yaw += float(self.rng.normal(0, 0.03))
+        return self.p.place(side, s, v, parts, self.hw - 2.0 if dmin is None else dmin, CAR, yaw_jitter=yaw)
+
+    def lamp(self, side: StreetSide, s: float) -> bool:
+        h = self.u(6.5, 9.0)
+        arm = self.u(1.2, 2.2)
+        pole = _r(self.rng, "pole")
+        parts = [
+            Part("cyl", 0, 0, 0.11, 0.11, 0.0, h, pole, allow=(FREE, SIDEWALK)),
+            Part("box", 0, -arm / 2, 0.07, arm / 2, h - 0.15, h, pole, check=False, mark=False),
+            Part("box", 0, -arm, 0.3, 0.18, h - 0.35, h - 0.1, pole, check=False, mark=False),
+        ]
+        return self.p.place(side, s, self.hw + 0.45, parts, self.hw + 0.2, THIN)
+
+    def sign(self, side: StreetSide, s: float) -> bool:
+        h = self.u(2.3, 3.0)
+        parts = [
+            Part("cyl", 0, 0, 0.04, 0.04, 0.0, h, _r(self.rng, "pole"), allow=(FREE, SIDEWALK)),
+            Part("box", 0.06, 0, 0.02, 0.35, h - 0.7, h, _r(self.rng, "sign"), check=False, mark=False),
+        ]
+        return self.p.place(side, s, self.hw + 0.35, parts, self.hw + 0.1, THIN)
+
+    def building(self, side: StreetSide, s: float, setback: float, w: float, d: float, h: float,
+                 shape: str = "block") -> bool:
+        """A building with its front `setback` metres behind the sidewalk, centred at s."""
+        v = self.lot + setback + d / 2
+        f, roof = _r(self.rng, "facade"), _r(self.rng, "roof")
+        parts: list[Part] = []
+        if shape == "courtyard":
+            t = min(self.u(7.0, 10.0), d / 3, w / 3)
+            parts += [
+                Part("box", 0, -d / 2 + t / 2, w / 2, t / 2, 0.0, h, f),
+                Part("box", -w / 2 + t / 2, 0, t / 2, d / 2 - t, 0.0, h, f),
+                Part("box", w / 2 - t / 2, 0, t / 2, d / 2 - t, 0.0, h, f),
+            ]
+            if self.rng.random() < 0.7:
+                parts.append(Part("box", 0, d / 2 - t / 2, w / 2, t / 2, 0.0, h, f))
+        elif shape == "L":
+            wing = self.u(0.3, 0.5) * w
+            sgn = 1 if self.rng.random() < 0.5 else -1
+            parts += [
+                Part("box", 0, -d / 4, w / 2, d / 4, 0.0, h, f),
+                Part("box", sgn * (w / 2 - wing / 2), d / 4, wing / 2, d / 4, 0.0, h * self.u(0.7, 1.0), f),
+            ]
+        else:
+            parts.append(Part("box", 0, 0, w / 2, d / 2, 0.0, h, f))
+        if shape == "house":  # stepped gable roof along the street
+            parts += [
+                Part("box", 0, 0, w / 2 - 0.2, d * 0.36, h, h + 1.0, roof, check=False, mark=False),
+                Part("box", 0, 0, w / 2 - 0.4, d * 0.18, h + 1.0, h + 1.8, roof, check=False, mark=False),
+            ]
+        elif shape == "block" and self.rng.random() < 0.25:  # a penthouse or a roof structure
+            parts.append(Part("box", self.u(-w / 4, w / 4), 0, w * self.u(0.1, 0.25), d * self.u(0.15, 0.3),
+                              h, h + self.u(2.0, 3.5), roof, check=False, mark=False))
+        return self.p.place(side, s, v, parts, self.lot + 0.2, SOLID)
+
+    def wall(self, side: StreetSide, s: float, v: float, length: float, height: float, thick: float, mat: str) -> bool:
+        return self.p.place(side, s, v, [Part("box", 0, 0, length / 2, thick / 2, 0.0, height, _r(self.rng, mat))],
+                            self.lot - 0.3, SOLID)
+
+    # -- street-side characters -----------------------------------------------------------
+    def houses(self, side: StreetSide, s0: float, s1: float) -> None:
+        s = s0 + self.u(0, 3)
+        while s < s1:
+            w, d, setback = self.u(8, 13), self.u(8, 12), self.u(3, 8)
+            gap = self.u(3, 8)
+            if not self.building(side, s + w / 2, setback, w, d, self.u(3.0, 5.5), "house"):
+                s += 2.0
+                continue
+            front = self.rng.random()
+            if front < 0.35:
+                self.wall(side, s + w / 2 + gap / 2, self.lot + 0.5, w + gap - 0.2, self.u(0.8, 1.4), 0.08, "fence")
+            elif front < 0.6:
+                self.wall(side, s + w / 2 + gap / 2, self.lot + 0.8, w + gap - 0.2, self.u(1.0, 1.7), 0.8, "hedge")
+            if setback > 4.5 and self.rng.random() < 0.5:
+                self.tree(side, s + self.u(0, w), self.lot + setback / 2 + 0.5, self.lot + 0.5, scale=self.u(0.6, 1.0))
+            if self.rng.random() < 0.3:
+                self.bush(side, s + w + gap / 2, self.lot + self.u(2, 6))
+            if self.rng.random() < 0.25:
+                gw = self.u(3.2, 6.0)
+                self.building(side, s + w + gap / 2, setback + self.u(2, 6), gw, self.u(5, 7), self.u(2.3, 3.0))
+            s += w + gap
+
+    def apartments(self, side: StreetSide, s0: float, s1: float) -> None:
+        base_h = self.u(9, 20)
+        s = s0 + self.u(0, 2)
+        while s < s1:
+            if self.rng.random() < 0.25:
+                w, d, shape = self.u(24, 40), self.u(22, 34), "courtyard"
+            else:
+                w, d, shape = self.u(14, 36), self.u(10, 16), "L" if self.rng.random() < 0.2 else "block"
+            setback = self.u(0.5, 4)
+            h = base_h * self.u(0.7, 1.3)
+            if not self.building(side, s + w / 2, setback, w, d, h, shape):
+                s += 2.0
+                continue
+            gap = self.u(0.0, 0.6) if self.rng.random() < 0.65 else self.u(4, 15)
+            if gap > 6 and self.rng.random() < 0.5:
+                self.tree(side, s + w + gap / 2, self.lot + self.u(3, 8), self.lot + 0.5)
+            s += w + gap
+
+    def commercial(self, side: StreetSide, s0: float, s1: float) -> None:
+        s = s0 + self.u(0, 4)
+        while s < s1:
+            w, d, setback = self.u(20, 45), self.u(15, 30), self.u(9, 20)
+            if not self.building(side, s + w / 2, setback, w, d, self.u(4, 8)):
+                s += 3.0
+                continue
+            # A parking lot in front: cars perpendicular to the street.
+            row_v = self.lot + 1.0 + 2.6
+            k = s + 1.5
+            while k < s + w - 1.5 and setback > 7:
+                if self.rng.random() < 0.55:
+                    self.car(side, k, row_v, yaw=np.pi / 2, dmin=self.lot)
+                k += self.u(2.5, 3.0)
+            if self.rng.random() < 0.5:
+                self.lamp(side, s + w / 2)
+            s += w + self.u(3, 15)
+
+    def park(self, side: StreetSide, s0: float, s1: float) -> None:
+        depth = self.u(20, 40)
+        n = int((s1 - s0) * depth / self.u(60, 150))
+        if self.rng.random() < 0.4:
+            self.wall(side, (s0 + s1) / 2, self.lot + 0.4, s1 - s0, self.u(0.8, 1.3), 0.08, "fence")
+        for _ in range(n):
+            s, v = self.u(s0, s1), self.lot + self.u(1.5, depth)
+            if self.rng.random() < 0.75:
+                self.tree(side, s, v, self.lot + 0.8, scale=self.u(0.7, 1.3))
+            else:
+                self.bush(side, s, v)
+
+    def wall_side(self, side: StreetSide, s0: float, s1: float) -> None:
+        h, thick, mat = self.u(1.8, 3.0), self.u(0.2, 0.4), "wall"
+        s = s0
+        while s < s1:
+            ln = min(self.u(8, 25), s1 - s)
+            if ln > 2:
+                self.wall(side, s + ln / 2, self.lot + 0.3, ln, h, thick, mat)
+            s += ln + (self.u(1, 4) if self.rng.random() < 0.3 else 0.0)
+        s = s0 + self.u(0, 5)
+        while s < s1:
+            self.tree(side, s, self.lot + self.u(3, 8), self.lot + 1.0)
+            s += self.u(5, 10)
+        if self.rng.random() < 0.5:
+            self.apartments(side, s0, s1)  # buildings further back
+
+    def industrial(self, side: StreetSide, s0: float, s1: float) -> None:
+        s = s0 + self.u(0, 4)
+        self.wall(side, (s0 + s1) / 2, self.lot + 0.4, s1 - s0, 2.0, 0.06, "fence")
+        while s < s1:
+            w, d, setback = self.u(30, 60), self.u(20, 40), self.u(6, 15)
+            if not self.building(side, s + w / 2, setback, w, d, self.u(6, 13)):
+                s += 3.0
+                continue
+            if self.rng.random() < 0.5:  # containers in the yard
+                self.building(side, s + self.u(0, w), self.u(1.5, 3.0), 6.1, 2.45, 2.6)
+            s += w + self.u(4, 12)
+
+    # -- street furniture -----------------------------------------------------------------
+    def sidewalk(self, side: StreetSide, s0: float, s1: float) -> None:
+        s = s0
+        while s < s1:
+            ln = min(6.0, s1 - s)
+            if ln > 1.0:
+                self.p.place(side, s + ln / 2, self.hw + self.sw / 2,
+                             [Part("box", 0, 0, ln / 2, self.sw / 2, 0.0, 0.13, _r(self.rng, "sidewalk"))],
+                             self.hw + 0.3, SIDEWALK)
+            s += ln
+
+    def furniture(self, side: StreetSide, s0: float, s1: float, lamps: bool) -> None:
+        if self.rng.random() < 0.45:  # a row of street trees
+            s = s0 + self.u(2, 6)
+            while s < s1:
+                self.tree(side, s, self.hw + 1.0, self.hw + 0.5)
+                s += self.u(7, 13)
+        if lamps:
+            s = s0 + self.u(3, 15)
+            while s < s1:
+                self.lamp(side, s)
+                s += self.u(25, 40)
+        if self.rng.random() < 0.3:
+            self.sign(side, s0 + self.u(0, 3))
+        if self.rng.random() < 0.55:  # parked cars along the kerb
+            s = s0 + self.u(3, 6)
+            dense = self.u(0.5, 0.9)
+            while s < s1 - 3:
+                slot = self.u(5.5, 7.0)
+                if self.rng.random() < dense:
+                    self.car(side, s + slot / 2, self.hw - 1.05)
+                s += slot
+
+
+def _chunks(rng: np.random.Generator, s0: float, s1: float) -> list[tuple[float, float]]:
+    out, s = [], s0
+    while s < s1 - 1e-6:
+        ln = float(rng.uniform(*CHUNK_M))
+        if s1 - (s + ln) < CHUNK_M[0] / 2:
+            ln = s1 - s
+        out.append((s, s + ln))
+        s += ln
+    return out
+
+
+def build_world(streets: list[np.ndarray], plane: np.ndarray, conf: CityConfig, rng: np.random.Generator,
+                trim_ends: bool = True, markings: bool = True) -> World:
+    """A world furnished along `streets` (polylines, (m, 2)) on the ground plane (gx, gy, c).
+
+    Nothing is placed within `road_half_width_m` of any street centre line except parked cars
+    by the kerb, which keep clear of the lanes. trim_ends keeps lots and furniture off the
+    last metres of each street (the crossings of a grid).
+    """
+    placer = Placer(streets, plane, conf.raster_m, margin=90.0)
+    city = _City(placer, conf, rng)
+    sides = [StreetSide(st, sd) for st in streets for sd in (1, -1)]
+    end = city.lot + 0.5 if trim_ends else 0.0
+    span = [(end, side.length - end) for side in sides]
+    for side in sides:
+        city.sidewalk(side, 0.0, side.length)
+    names, probs = list(CHARACTERS), np.array(list(CHARACTERS.values()))
+    for side, (a, b) in zip(sides, span):
+        for c0, c1 in _chunks(rng, a, b):
+            ch = names[int(rng.choice(len(names), p=probs / probs.sum()))]
+            getattr(city, "wall_side" if ch == "wall" else ch)(side, c0, c1)
+    lamp_side = rng.choice([1, -1], size=len(streets))
+    for k, (side, (a, b)) in enumerate(zip(sides, span)):
+        for c0, c1 in _chunks(rng, a, b):
+            city.furniture(side, c0 + 2.0, c1 - 2.0, lamps=side.side == lamp_side[k // 2])
+    world = placer.world(_ground_reflectance(placer, conf, rng, markings))
+    log.info("simulated world: %s", world.summary())
+    return world
+
+
+def _ground_reflectance(placer: Placer, conf: CityConfig, rng: np.random.Generator, markings: bool) -> np.ndarray:
+    d = placer.dist
+    hw, sw = conf.road_half_width_m, conf.sidewalk_m
+    g = GROUND_REFL
+    out = np.where(d < hw, g["asphalt"], np.where(d < hw + sw, g["sidewalk"], g["verge"])).astype(np.float32)
+    if markings:
+        out[d < 0.2] = g["marking"]
+    tex = gaussian_filter(rng.standard_normal(d.shape).astype(np.float32), 3.0)
+    tex *= g["texture"] / max(float(tex.std()), 1e-6)
+    return np.clip(out + tex, 0.0, 1.0)

@@ -1,0 +1,113 @@
+"""The simulator's constants: sequence table, sensor model and world parameters (one place each)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+#: Bumped whenever a change alters simulated scans or poses (part of every sim identity()).
+SIM_VERSION = "sim-3"
+
+#: Root of every random stream of the simulator (world, route, speed, per-frame noise).
+SEED_ROOT = 20180611
+
+#: Frame rate of the simulated sensor (Hz).
+RATE_HZ = 10.0
+
+
+@dataclass(frozen=True)
+class SeqSpec:
+    """One simulated sequence: its length in frames and how its route revisits places."""
+
+    frames: int
+    revisit: str  # "same" (KITTI 00-like), "opposite" (KITTI 08-like) or "none"
+
+
+#: The sequences "00".."10" (01-08 training, 00, 09, 10 testing, as in the paper). The test
+#: lengths (2000 frames in all) keep the default `lcdbench run` within DESIGN.md's 3 minutes;
+#: 08 is longer than the other training sequences so that its opposite-direction revisit fits.
+SEQUENCES: dict[str, SeqSpec] = {
+    "00": SeqSpec(1000, "same"),
+    "01": SeqSpec(400, "none"),
+    "02": SeqSpec(400, "same"),
+    "03": SeqSpec(400, "none"),
+    "04": SeqSpec(400, "none"),
+    "05": SeqSpec(400, "same"),
+    "06": SeqSpec(400, "same"),
+    "07": SeqSpec(400, "none"),
+    "08": SeqSpec(600, "opposite"),
+    "09": SeqSpec(500, "same"),
+    "10": SeqSpec(500, "opposite"),
+}
+
+REVISIT_STYLES = ("same", "opposite", "none")
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """Velodyne HDL-64E-like sensor: beam pattern, range, noise, dropout and intensity model."""
+
+    n_azimuth: int = 2000
+    # Upper block: 32 beams from +2.0 to -8.33 deg; lower block: 32 beams from -8.83 to -24.8 deg.
+    upper_deg: tuple[float, float] = (2.0, -8.33)
+    lower_deg: tuple[float, float] = (-8.83, -24.8)
+    beams_per_block: int = 32
+    max_range_m: float = 120.0
+    min_range_m: float = 2.0
+    mount_height_m: float = 1.73
+    range_noise_m: float = 0.02
+    dropout: float = 0.01  # probability that any return is lost
+    snr_gain: float = 30.0  # return probability = 1 - exp(-gain * refl * cos(inc) * (50 m / r)^2)
+    intensity_noise: float = 0.08  # multiplicative, standard deviation
+
+    def elevations_deg(self) -> np.ndarray:
+        """The 64 beam elevations, top to bottom (degrees)."""
+        up = np.linspace(*self.upper_deg, self.beams_per_block)
+        lo = np.linspace(*self.lower_deg, self.beams_per_block)
+        return np.concatenate([up, lo])
+
+    def as_dict(self) -> dict:
+        """Parameters as a JSON-able dict (for identity hashes)."""
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class CityConfig:
+    """Procedural city: road grid, street furniture and ground."""
+
+    n_nodes: int = 8  # grid of n x n intersections
+    block_m: tuple[float, float] = (40.0, 95.0)  # spacing between parallel streets
+    node_jitter_m: float = 5.0
+    road_half_width_m: float = 5.5
+    sidewalk_m: float = 2.5
+    lane_offset_m: float = 1.8  # the ego car drives this far right of the centre line
+    max_slope: float = 0.01  # ground gradient
+    turn_radius_m: float = 9.0
+    speed_mps: tuple[float, float] = (5.0, 12.0)
+    raster_m: float = 0.5
+
+    def as_dict(self) -> dict:
+        """Parameters as a JSON-able dict (for identity hashes)."""
+        return asdict(self)
+
+
+SENSOR = SensorConfig()
+CITY = CityConfig()
+
+
+def seq_number(seq: str) -> int:
+    """The integer of a sequence id ("07" -> 7); ids that are not integers hash to one."""
+    try:
+        return int(seq)
+    except ValueError:
+        return int.from_bytes(seq.encode()[:6].ljust(6, b"\0"), "little") + 1000
+
+
+def rng(*stream: int) -> np.random.Generator:
+    """A generator for one named random stream (all derived from SEED_ROOT)."""
+    return np.random.default_rng([SEED_ROOT, *[int(s) for s in stream]])
+
+
+#: Stream ids (second key of rng()).
+STREAM_CITY, STREAM_ROUTE, STREAM_SPEED, STREAM_NOISE, STREAM_WORLD = 1, 2, 3, 4, 5

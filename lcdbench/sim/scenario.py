@@ -1,0 +1,106 @@
+"""Scenarios: a simulated sequence's poses (cheap, computed up front) and the recipe of its world
+(built on first use): the procedural city of a sequence id, or a world around a given route."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from . import config as C
+from .world import World
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """What a simulated sequence needs: poses, times, how to build its world, and the
+    parameters that determine both (hashed into identity())."""
+
+    poses: np.ndarray  # (n, 4, 4) sensor-to-world
+    times: np.ndarray  # (n,)
+    build_world: Callable[[], World]
+    world_key: str  # equal keys build equal worlds
+    noise_seed: int
+    params: dict
+
+    def identity(self) -> str:
+        """Hash of the simulator version, the parameters and the poses (no scan simulated)."""
+        h = hashlib.sha256()
+        h.update(json.dumps({"version": C.SIM_VERSION, **self.params}, sort_keys=True, default=str).encode())
+        h.update(np.ascontiguousarray(self.poses).tobytes())
+        return "sim-" + h.hexdigest()[:16]
+
+
+def _city_plane(rng: np.random.Generator, conf: C.CityConfig) -> np.ndarray:
+    slope = rng.uniform(0.3, 1.0) * conf.max_slope
+    a = rng.uniform(-np.pi, np.pi)
+    return np.array([slope * np.cos(a), slope * np.sin(a), 0.0])
+
+
+def procedural(seq: str, frames: int | None = None, spec: C.SeqSpec | None = None,
+               conf: C.CityConfig = C.CITY, sensor: C.SensorConfig = C.SENSOR) -> Scenario:
+    """Sequence `seq` of the procedural city: the first `frames` frames of its full route
+    (spec: its length and revisit style; default: the SEQUENCES table)."""
+    from .city import build_world
+    from .roads import make_grid, plan_route
+    from .trajectory import drive, ego_path, poses_on_plane
+
+    spec = spec or C.SEQUENCES[seq]
+    n = spec.frames if frames is None else min(int(frames), spec.frames)
+    k = C.seq_number(seq)
+    city_rng = C.rng(C.STREAM_CITY, k)
+    grid = make_grid(city_rng, conf)
+    plane = _city_plane(city_rng, conf)
+    route_rng = C.rng(C.STREAM_ROUTE, k)
+    expected_m = spec.frames / C.RATE_HZ * (conf.speed_mps[0] + conf.speed_mps[1]) / 2
+    nodes = plan_route(grid, route_rng, spec.revisit, expected_m)
+    path = ego_path(np.array([grid.pos(v) for v in nodes]), conf, route_rng)
+    xy, yaw = drive(path, spec.frames, conf, C.rng(C.STREAM_SPEED, k))
+    poses = poses_on_plane(xy[:n], yaw[:n], plane, sensor.mount_height_m)
+    streets = grid.streets()
+
+    def build() -> World:
+        return build_world(streets, plane, conf, C.rng(C.STREAM_WORLD, k))
+
+    params = {"kind": "procedural", "seq": seq, "spec": vars(spec), "frames": n,
+              "city": conf.as_dict(), "sensor": sensor.as_dict()}
+    world_key = f"procedural:{seq}:{C.SIM_VERSION}:{json.dumps([vars(spec), conf.as_dict()], sort_keys=True)}"
+    return Scenario(poses, np.arange(n) / C.RATE_HZ, build, world_key, k, params)
+
+
+def along_route(route_poses: np.ndarray, seq: str = "00", frames: int | None = None,
+                times: np.ndarray | None = None, conf: C.CityConfig = C.CITY,
+                sensor: C.SensorConfig = C.SENSOR) -> Scenario:
+    """A sequence driving along given sensor-to-world poses (z up): a world is built around the
+    route with nothing on the road. The poses keep their x, y and heading; height and tilt
+    follow a ground plane fitted under the route."""
+    from .city import build_world
+    from .trajectory import densify, fit_ground, poses_on_plane
+
+    route_poses = np.asarray(route_poses, dtype=np.float64)
+    n = len(route_poses) if frames is None else min(int(frames), len(route_poses))
+    plane = fit_ground(route_poses, sensor.mount_height_m, 3 * conf.max_slope)
+    xy = route_poses[:, :2, 3]
+    yaw = np.arctan2(route_poses[:, 1, 0], route_poses[:, 0, 0])
+    poses = poses_on_plane(xy[:n], yaw[:n], plane, sensor.mount_height_m)
+    # The street is the whole route (the world must not depend on `frames`); drop standstills.
+    keep = [0]
+    for i in range(1, len(xy)):
+        if np.linalg.norm(xy[i] - xy[keep[-1]]) >= 1.0:
+            keep.append(i)
+    street = densify(xy[keep], 1.0) if len(keep) > 1 else np.stack([xy[0], xy[0] + [1.0, 0.0]])
+    digest = hashlib.sha256(np.ascontiguousarray(route_poses).tobytes()).hexdigest()[:16]
+    k = int(digest[:8], 16)
+
+    def build() -> World:
+        return build_world([street], plane, conf, C.rng(C.STREAM_WORLD, k), trim_ends=False, markings=False)
+
+    if times is None:
+        times = np.arange(len(route_poses)) / C.RATE_HZ
+    params = {"kind": "route", "route": digest, "seq": seq, "frames": n, "city": conf.as_dict(),
+              "sensor": sensor.as_dict()}
+    world_key = f"route:{digest}:{C.SIM_VERSION}:{json.dumps(conf.as_dict(), sort_keys=True)}"
+    return Scenario(poses, np.asarray(times, dtype=np.float64)[:n], build, world_key, k, params)
