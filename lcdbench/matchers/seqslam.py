@@ -1,0 +1,342 @@
+"""SeqSLAM sequence matching with OpenSeqSLAM's semantics, vectorised in numpy.
+
+Steps (OpenSeqSLAM: doContrastEnhancement, doFindMatches):
+
+1. **Local contrast enhancement.** Each entry D[q, r] becomes (D[q, r] - mean) / std, the mean
+   and sample standard deviation (ddof 1, as Matlab's `std`) taken over the references
+   r - R/2 .. r + R/2 of the same query, R = `contrast_window`; the whole matrix is then
+   shifted so that its minimum is 0. A window whose values are all equal (std below 1e-5 of
+   the row's largest magnitude) gives 0 instead of a division by zero.
+   `contrast_window = 0` switches the enhancement off (only the shift remains).
+2. **Trajectory search.** For query q the query frames q - c .. q - c + ds are used, c = ds / 2
+   (`causal=False`, OpenSeqSLAM's centred window) or c = ds (`causal=True`: only the current and
+   the ds previous frames, for online loop closure). A trajectory with velocity v visits
+   references s + floor(k v) for k = 0 .. ds (the offsets of OpenSeqSLAM); its cost is the
+   sum of the enhanced values along it; velocities run vmin, vmin + vskip, .., vmax (those with
+   identical offsets are searched once). A trajectory is named by its *anchor*, the reference
+   it pairs with query q (k = c); the cost of anchor a is the minimum over velocities.
+3. **Match and score.** pred_ref = the anchor of least cost; `best` = that cost, `second` =
+   the least cost among anchors more than Rwindow / 2 away from it. OpenSeqSLAM reports the
+   ratio best / second (lower = more confident); this matcher reports
+
+       score = 1 - best / second   in [0, 1], higher = more confident,
+
+   a monotone transform of it (same ranking, same PR curve). When no anchor lies outside the
+   window (too few candidates) or second is 0, score = 0: no evidence of distinctiveness.
+
+Differences from OpenSeqSLAM, all at the borders or in the candidate mask:
+
+- Contrast windows at the ends of the reference sequence are shifted inwards so that every
+  window holds R + 1 references (OpenSeqSLAM truncates them to R/2 + 1, which bounds |z| lower
+  there, (n - 1) / sqrt(n), and so handicaps the first and last references).
+- Sequence borders: OpenSeqSLAM leaves the first and last ds/2 queries unmatched and gives
+  trajectories that leave the reference sequence infinite cost. Here every query is matched:
+  query frames outside the sequence are dropped from the window (the trajectory is shorter,
+  equally for all anchors of that query), and a trajectory cell beyond the first or last
+  reference costs the mean of that query frame's enhanced row over its allowed references
+  (an average cell, about z = 0) instead of infinity. So the first and last references can be matched, and a revisit of the start of
+  the reference sequence can be found, at the price of a trajectory partly made of average
+  cells.
+- Anchors instead of start indices: the match is the reference paired with the query itself
+  (for v = 1 and the centred window this is OpenSeqSLAM's `min_idx + ds/2`), and Rwindow is
+  measured around that reference.
+- Candidate mask (`allowed`, e.g. revisit mode): masked-out entries are missing data. They
+  are left out of the contrast statistics, cost infinity in the trajectory sums (a trajectory
+  through them is no candidate, neither for the best nor for the second best), and a query
+  frame with no allowed reference at all is dropped from the windows that contain it, like a
+  frame beyond the border. The global minimum of step 1 is taken over allowed entries. A query
+  that has allowed references but no finite trajectory (a mask that cuts every trajectory) is
+  matched on its own row (ds = 0) with the same score definition. A query with no allowed
+  reference gets pred_ref -1, score -inf.
+
+The minimum used for the shift of step 1 is global (OpenSeqSLAM); in the causal variant it is
+the only quantity that looks beyond the current frame, and it does not change which reference
+is matched, only the score's scale.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import numpy as np
+
+from ..errors import ConfigError, LcdError
+from ..matcher import Matcher, Matches
+
+log = logging.getLogger(__name__)
+
+#: Query rows per block (sized so that one block's arrays stay in the CPU cache).
+_BLOCK_ROWS = 16
+#: Relative standard deviation below which a contrast window counts as flat (z = 0). Well above
+#: the float64 rounding of the window statistics, far below any real variation of float32 data.
+_FLAT_STD = 1e-5
+
+
+def _enhance_rows(
+    dist: np.ndarray, allowed: np.ndarray | None, q0: int, q1: int, window: int, out: np.ndarray
+) -> float:
+    """Write the contrast-enhanced rows q0..q1 of `dist` into `out` (q1 - q0, n_ref) float32
+    (masked entries +inf); return their minimum over allowed entries (+inf if none)."""
+    nr = dist.shape[1]
+    x = np.asarray(dist[q0:q1], dtype=np.float32)
+    w = None if allowed is None else allowed[q0:q1]
+    if window <= 0:
+        out[...] = x
+    else:
+        h = window // 2
+        span = min(2 * h + 1, nr)  # references per window
+        csum = np.zeros((q1 - q0, nr + 1))
+
+        def window_sums(a: np.ndarray) -> np.ndarray:
+            # Windows r - h .. r + h, shifted inwards at the ends so that each holds `span`.
+            np.cumsum(a, axis=1, dtype=np.float64, out=csum[:, 1:])
+            out_ = np.empty((q1 - q0, nr))
+            if span == nr:
+                out_[:] = csum[:, nr:]
+                return out_
+            inner = nr - span + 1  # the windows that start at 0 .. nr - span
+            out_[:, h : h + inner] = csum[:, span:] - csum[:, :inner]
+            out_[:, :h] = out_[:, h : h + 1]
+            out_[:, h + inner :] = out_[:, h + inner - 1 : h + inner]
+            return out_
+
+        xw = x if w is None else np.where(w, x, np.float32(0.0))
+        s1 = window_sums(xw)
+        s2 = window_sums(np.square(xw, dtype=np.float64))
+        if w is None:
+            n = np.float64(span)
+        else:
+            n = window_sums(w)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            mean = s1 / n
+            s2 -= s1 * mean
+            s2 /= n - 1.0
+            std = np.sqrt(np.maximum(s2, 0.0, out=s2), out=s2)
+            scale = np.abs(xw).max(axis=1, keepdims=True).astype(np.float64)
+            flat = ~(std > _FLAT_STD * scale)
+            if w is not None:
+                flat |= n < 2
+            std[flat] = 1.0
+            np.subtract(x, mean, out=out, casting="unsafe")
+            np.divide(out, std, out=out, casting="unsafe")
+        out[flat] = 0.0
+    if w is not None:
+        out[~w] = np.inf
+    return float(out.min()) if out.size else np.inf
+
+
+def contrast_enhance(dist: np.ndarray, window: int, allowed: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+    """OpenSeqSLAM's local contrast enhancement of `dist` (n_query, n_ref): each entry minus
+    the mean over the `window` + 1 references around it (shifted inwards at the ends), divided
+    by their sample std; masked entries are left out of the statistics and set to +inf.
+
+    Returns the enhanced matrix (float32, not yet shifted) and its minimum over allowed entries
+    (+inf when none is allowed). The matcher computes the same rows block by block.
+    """
+    nq, nr = dist.shape
+    out = np.empty((nq, nr), dtype=np.float32)
+    gmin = np.inf
+    for q0 in range(0, nq, _BLOCK_ROWS):
+        q1 = min(nq, q0 + _BLOCK_ROWS)
+        gmin = min(gmin, _enhance_rows(dist, allowed, q0, q1, window, out[q0:q1]))
+    return out, gmin
+
+
+def _best_and_second(cost: np.ndarray, half: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per row: index of the least cost, that cost, and the least cost more than `half` columns
+    away from it. Overwrites `cost`."""
+    rows = np.arange(cost.shape[0])
+    best = np.argmin(cost, axis=1)
+    best_val = cost[rows, best].astype(np.float64)
+    cols = np.clip(best[:, None] + np.arange(-half, half + 1)[None, :], 0, cost.shape[1] - 1)
+    cost[rows[:, None], cols] = np.inf
+    second = cost.min(axis=1).astype(np.float64)
+    return best, best_val, second
+
+
+def _ratio_score(best: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """1 - best / second for shifted (non-negative) costs; 0 where second is 0 or infinite."""
+    ok = np.isfinite(second) & (second > 0) & np.isfinite(best)
+    score = np.zeros(best.shape, dtype=np.float64)
+    score[ok] = 1.0 - np.maximum(best[ok], 0.0) / second[ok]
+    return np.clip(score, 0.0, 1.0)
+
+
+class SeqSLAM(Matcher):
+    """SeqSLAM sequence matcher (OpenSeqSLAM defaults); see the module docstring for the exact
+    definitions of the match, the score (1 - best / second best, higher = more confident) and
+    the border and mask handling."""
+
+    name = "seqslam"
+    default_conf: dict[str, Any] = {
+        "ds": 10,
+        "vmin": 0.8,
+        "vmax": 1.2,
+        "vskip": 0.1,
+        "contrast_window": 10,
+        "rwindow": 10,
+        "causal": False,
+    }
+
+    def _init(self, conf: dict[str, Any]) -> None:
+        def integer(key: str) -> int:
+            v = conf[key]
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                raise ConfigError(f"matcher 'seqslam': {key} must be an integer >= 0, got {v!r}")
+            return v
+
+        def number(key: str) -> float:
+            v = conf[key]
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v) or v <= 0:
+                raise ConfigError(f"matcher 'seqslam': {key} must be a number > 0, got {v!r}")
+            return float(v)
+
+        self.ds = integer("ds")
+        self.contrast_window = integer("contrast_window")
+        self.rwindow = integer("rwindow")
+        vmin, vmax, vskip = number("vmin"), number("vmax"), number("vskip")
+        if vmax < vmin:
+            raise ConfigError(f"matcher 'seqslam': vmax ({vmax}) must be >= vmin ({vmin})")
+        if not isinstance(conf["causal"], bool):
+            raise ConfigError(f"matcher 'seqslam': causal must be true or false, got {conf['causal']!r}")
+        n_v = int(np.floor((vmax - vmin) / vskip + 1e-9)) + 1
+        self.velocities = vmin + vskip * np.arange(n_v)
+        k = np.arange(self.ds + 1)
+        # Offsets floor(k v); the epsilon keeps products such as 5 * 1.2 from flooring to 5.
+        offsets = np.floor(k[None, :] * self.velocities[:, None] + 1e-9).astype(np.int64)
+        offsets = np.unique(offsets, axis=0)  # velocities with identical trajectories: once
+        self.centre = self.ds if conf["causal"] else self.ds // 2
+        c = self.centre
+        self.rel = offsets - offsets[:, c : c + 1]  # reference offset from the anchor, per k
+        self.pad_left = int(max(0, -self.rel.min()))
+        self.pad_right = int(max(0, self.rel.max()))
+        # Each trajectory as two chains of (k, offset) terms walked outward from the anchor, so
+        # that velocities sharing the inner part of a chain share its partial sums.
+        self.chains = [
+            (
+                tuple((kk, int(rel[kk])) for kk in range(c, -1, -1)),
+                tuple((kk, int(rel[kk])) for kk in range(c + 1, self.ds + 1)),
+            )
+            for rel in self.rel
+        ]
+
+    # -- trajectory costs of one block of queries -------------------------------------------
+    def _block_costs(self, padded: np.ndarray, q0: int, b: int, nr: int, bufs: list[list[np.ndarray]], total: np.ndarray, tmp: np.ndarray) -> np.ndarray:
+        def term(k: int, rel: int) -> np.ndarray:
+            col = self.pad_left + rel
+            return padded[q0 + k : q0 + k + b, col : col + nr]
+
+        paths: list[list[tuple[tuple[int, int], np.ndarray]]] = [[], []]
+        total = total[:b]
+        tmp = tmp[:b]
+        for i, chains in enumerate(self.chains):
+            sums = []
+            for side, chain in enumerate(chains):
+                path = paths[side]
+                keep = 0
+                while keep < len(path) and keep < len(chain) and path[keep][0] == chain[keep]:
+                    keep += 1
+                del path[keep:]
+                for depth in range(keep, len(chain)):
+                    t = term(*chain[depth])
+                    if depth == 0:
+                        acc = t
+                    else:
+                        acc = np.add(path[-1][1], t, out=bufs[side][depth][:b])
+                    path.append((chain[depth], acc))
+                sums.append(path[-1][1] if path else None)
+            left, right = sums
+            target = total if i == 0 else tmp
+            if right is None:
+                np.copyto(target, left)
+            else:
+                np.add(left, right, out=target)
+            if i:
+                np.minimum(total, tmp, out=total)
+        return total
+
+    def _fill(self, dist: np.ndarray, allowed: np.ndarray | None, present: np.ndarray, p0: int, rows: np.ndarray) -> float:
+        """Fill `rows` with padded rows p0.. (padded row p holds query frame p - centre):
+        enhanced values between pads holding the row's mean (references beyond the ends cost
+        an average cell); frames outside
+        the sequence or without any allowed reference are all 0 (dropped from the sums).
+        Returns the minimum over allowed entries."""
+        nq, nr = dist.shape
+        a, b = p0 - self.centre, p0 - self.centre + len(rows)
+        lo, hi = max(a, 0), min(b, nq)
+        rows[...] = 0.0
+        if hi <= lo:
+            return np.inf
+        mid = rows[lo - a : hi - a]
+        inner = mid[:, self.pad_left : self.pad_left + nr]
+        m = _enhance_rows(dist, allowed, lo, hi, self.contrast_window, inner)
+        if allowed is None:
+            neutral = inner.mean(axis=1, dtype=np.float64)
+        else:
+            ok = allowed[lo:hi]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                neutral = np.where(ok, inner, 0.0).sum(axis=1, dtype=np.float64) / ok.sum(axis=1)
+        mid[:, : self.pad_left] = neutral[:, None]
+        mid[:, self.pad_left + nr :] = neutral[:, None]
+        mid[~present[lo:hi]] = 0.0
+        return m
+
+    def _match(self, dist: np.ndarray, allowed: np.ndarray | None) -> Matches:
+        dist = np.asarray(dist)
+        nq, nr = dist.shape
+        pred = np.full(nq, -1, dtype=np.int64)
+        score = np.full(nq, -np.inf)
+        if nq == 0 or nr == 0:
+            return Matches(pred, score)
+        if not np.isfinite(dist).all():
+            raise LcdError("seqslam: the distance matrix contains NaN or infinite values")
+        if allowed is not None:
+            allowed = np.asarray(allowed, dtype=bool)
+            present = allowed.any(axis=1)
+        else:
+            present = np.ones(nq, dtype=bool)
+        if not present.any():
+            return Matches(pred, score)
+
+        c, ds, B = self.centre, self.ds, _BLOCK_ROWS
+        width = self.pad_left + nr + self.pad_right
+        # A rolling window of padded rows: block q0 needs padded rows q0 .. q0 + B + ds - 1.
+        window = np.empty((B + ds, width), dtype=np.float32)
+        gmin = self._fill(dist, allowed, present, 0, window)
+        n_bufs = max(len(ch) for pair in self.chains for ch in pair)
+        bufs = [[np.empty((B, nr), np.float32) for _ in range(n_bufs)] for _ in range(2)]
+        total = np.empty((B, nr), np.float32)
+        tmp = np.empty((B, nr), np.float32)
+        best = np.empty(nq, dtype=np.int64)
+        best_val = np.empty(nq)
+        second = np.empty(nq)
+        lone_rows: dict[int, np.ndarray] = {}
+        half = self.rwindow // 2
+        for q0 in range(0, nq, B):
+            if q0:
+                window[:ds] = window[B : B + ds]
+                gmin = min(gmin, self._fill(dist, allowed, present, q0 + ds, window[ds:]))
+            b = min(B, nq - q0)
+            cost = self._block_costs(window, 0, b, nr, bufs, total, tmp)
+            bb, bv, sv = _best_and_second(cost, half)
+            best[q0 : q0 + b], best_val[q0 : q0 + b], second[q0 : q0 + b] = bb, bv, sv
+            for i in np.nonzero(present[q0 : q0 + b] & ~np.isfinite(bv))[0]:
+                # No finite trajectory: keep the query's own enhanced row for the fallback.
+                lone_rows[q0 + int(i)] = window[c + i, self.pad_left : self.pad_left + nr].copy()
+
+        # The shift of step 1 (minimum 0) adds -gmin per query frame present in the window.
+        cum = np.concatenate([[0], np.cumsum(present)])
+        q = np.arange(nq)
+        shift = (cum[np.minimum(q - c + ds + 1, nq)] - cum[np.clip(q - c, 0, nq)]) * gmin
+        score_all = _ratio_score(best_val - shift, second - shift)
+        ok = present & np.isfinite(best_val)
+        pred[ok] = best[ok]
+        score[ok] = score_all[ok]
+        if lone_rows:
+            log.debug("seqslam: %d queries matched on their own row (no finite trajectory)", len(lone_rows))
+            idx = np.array(sorted(lone_rows))
+            bb, bv, sv = _best_and_second(np.stack([lone_rows[i] for i in idx]), half)
+            pred[idx] = bb
+            score[idx] = _ratio_score(bv - gmin, sv - gmin)
+        return Matches(pred, score)

@@ -1,0 +1,249 @@
+"""SeqSLAM matcher: agreement with a loop-by-loop reference of the documented semantics,
+perfect matching without noise, borders, causal window, candidate masks, configuration."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lcdbench import registry
+from lcdbench.errors import ConfigError, LcdError
+from lcdbench.matchers.seqslam import SeqSLAM, contrast_enhance
+
+
+# -- a slow, direct implementation of the module docstring, for comparison -------------------
+def naive_enhance(D: np.ndarray, R: int, allowed: np.ndarray | None) -> np.ndarray:
+    nq, nr = D.shape
+    h = R // 2
+    E = np.full((nq, nr), np.inf)
+    for q in range(nq):
+        ok = np.ones(nr, bool) if allowed is None else allowed[q]
+        scale = max(np.abs(D[q][ok]).max(), 0.0) if ok.any() else 0.0
+        for r in range(nr):
+            if not ok[r]:
+                continue
+            if R == 0:
+                E[q, r] = D[q, r]
+                continue
+            span = min(2 * h + 1, nr)
+            start = min(max(r - h, 0), nr - span)
+            idx = [j for j in range(start, start + span) if ok[j]]
+            v = D[q, idx].astype(np.float64)
+            sd = v.std(ddof=1) if len(v) > 1 else 0.0
+            E[q, r] = 0.0 if not sd > 1e-5 * scale else (D[q, r] - v.mean()) / sd
+    return E
+
+
+def naive_seqslam(D, allowed=None, ds=10, vmin=0.8, vmax=1.2, vskip=0.1, R=10, rwindow=10, causal=False):
+    nq, nr = D.shape
+    E = naive_enhance(D, R, allowed)
+    gmin = E[np.isfinite(E)].min()
+    E = E - gmin
+    present = np.ones(nq, bool) if allowed is None else allowed.any(1)
+    vs = [vmin + vskip * i for i in range(int(np.floor((vmax - vmin) / vskip + 1e-9)) + 1)]
+    offs = [[int(np.floor(k * v + 1e-9)) for k in range(ds + 1)] for v in vs]
+    c = ds if causal else ds // 2
+    half = rwindow // 2
+    pred = np.full(nq, -1)
+    score = np.full(nq, -np.inf)
+
+    def pick(cost):
+        b = int(np.argmin(cost))
+        far = [cost[j] for j in range(nr) if abs(j - b) > half]
+        second = min(far) if far else np.inf
+        s = 1.0 - max(cost[b], 0.0) / second if np.isfinite(second) and second > 0 else 0.0
+        return b, cost[b], min(max(s, 0.0), 1.0)
+
+    for q in range(nq):
+        if not present[q]:
+            continue
+        ks = [k for k in range(ds + 1) if 0 <= q - c + k < nq and present[q - c + k]]
+        cost = np.full(nr, np.inf)
+        for a in range(nr):
+            for off in offs:
+                tot = 0.0
+                for k in ks:
+                    r = a + off[k] - off[c]
+                    row = E[q - c + k]
+                    tot += row[r] if 0 <= r < nr else row[np.isfinite(row)].mean()
+                cost[a] = min(cost[a], tot)
+        b, bv, s = pick(cost)
+        if not np.isfinite(bv):
+            b, bv, s = pick(E[q])
+        pred[q], score[q] = b, s
+    return pred, score
+
+
+def _walk_features(n: int, dim: int = 6, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return np.cumsum(rng.normal(size=(n, dim)), axis=0)
+
+
+def _l1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.abs(a[:, None, :] - b[None, :, :]).sum(-1).astype(np.float32)
+
+
+@pytest.mark.parametrize("causal", [False, True])
+@pytest.mark.parametrize("shape", [(37, 41), (41, 30), (12, 9), (20, 13), (15, 11)])
+def test_agrees_with_naive_reference(causal: bool, shape: tuple[int, int]) -> None:
+    rng = np.random.default_rng(shape[0] * 7 + causal)
+    D = rng.random(shape).astype(np.float32)
+    got = SeqSLAM({"causal": causal}).match(D)
+    pred, score = naive_seqslam(D, causal=causal)
+    np.testing.assert_array_equal(got.pred_ref, pred)
+    np.testing.assert_allclose(got.score, score, atol=2e-5)
+
+
+@pytest.mark.parametrize(
+    "conf",
+    [
+        {"ds": 4, "vmin": 0.5, "vmax": 1.5, "vskip": 0.25, "contrast_window": 4, "rwindow": 2},
+        {"ds": 0},
+        {"ds": 7, "causal": True, "contrast_window": 0},
+        {"ds": 3, "rwindow": 0, "vmin": 1.0, "vmax": 1.0},
+    ],
+)
+def test_agrees_with_naive_reference_other_parameters(conf: dict) -> None:
+    rng = np.random.default_rng(3)
+    D = rng.random((25, 28)).astype(np.float32)
+    got = SeqSLAM(conf).match(D)
+    keys = {"contrast_window": "R"}
+    pred, score = naive_seqslam(D, **{keys.get(k, k): v for k, v in conf.items()})
+    np.testing.assert_array_equal(got.pred_ref, pred)
+    np.testing.assert_allclose(got.score, score, atol=2e-5)
+
+
+def test_mask_agrees_with_naive_reference() -> None:
+    rng = np.random.default_rng(5)
+    n = 60
+    D = rng.random((n, n)).astype(np.float32)
+    q, r = np.arange(n)[:, None], np.arange(n)[None, :]
+    allowed = r < q - 8  # revisit style
+    allowed[40, :] = False  # a frame with no candidate inside other windows
+    allowed[45, 3:30] = False  # holes
+    for causal in (False, True):
+        got = SeqSLAM({"causal": causal}).match(D, allowed)
+        pred, score = naive_seqslam(D, allowed, causal=causal)
+        np.testing.assert_array_equal(got.pred_ref, pred)
+        np.testing.assert_allclose(got.score, score, atol=2e-5)
+
+
+def test_contrast_enhance_matches_naive_and_handles_flat_windows() -> None:
+    rng = np.random.default_rng(1)
+    D = rng.random((9, 30)).astype(np.float32)
+    D[2] = 0.5  # a flat row: std 0 everywhere
+    D[3, 10:25] = 0.25  # a flat stretch inside a row
+    E, gmin = contrast_enhance(D, 10)
+    np.testing.assert_allclose(E, naive_enhance(D, 10, None), atol=1e-5)
+    assert np.all(E[2] == 0.0)
+    assert np.all(E[3, 15:20] == 0.0)
+    assert np.isfinite(E).all() and gmin == pytest.approx(E.min())
+
+
+# -- behaviour --------------------------------------------------------------------------------
+@pytest.mark.parametrize("causal", [False, True])
+def test_no_noise_is_perfect_including_borders(causal: bool) -> None:
+    x = _walk_features(120)
+    D = _l1(x, x)
+    m = SeqSLAM({"causal": causal}).match(D)
+    np.testing.assert_array_equal(m.pred_ref, np.arange(120))
+    assert np.all((m.score > 0) & (m.score <= 1))
+
+
+def test_sequence_beats_single_frame_under_noise() -> None:
+    rng = np.random.default_rng(2)
+    x = _walk_features(300, dim=4)
+    xq = x + rng.normal(scale=2.0, size=x.shape)
+    D = _l1(xq, x)
+    seq = SeqSLAM().match(D).pred_ref
+    single = np.argmin(D, axis=1)
+    truth = np.arange(300)
+    assert np.mean(np.abs(seq - truth) <= 2) > np.mean(np.abs(single - truth) <= 2) + 0.2
+
+
+def test_velocity_search_follows_a_faster_query() -> None:
+    # The query traverses the route 1.2x faster than the reference.
+    x = _walk_features(400, dim=5, seed=4)
+    qi = np.floor(np.arange(300) * 1.2).astype(int)
+    D = _l1(x[qi], x)
+    m = SeqSLAM().match(D)
+    assert np.mean(np.abs(m.pred_ref - qi) <= 1) > 0.95
+
+
+def test_score_ranks_easy_above_hard_queries() -> None:
+    rng = np.random.default_rng(6)
+    x = _walk_features(200, dim=4)
+    noise = np.where(np.arange(200)[:, None] < 100, 0.1, 6.0)
+    D = _l1(x + rng.normal(size=x.shape) * noise, x)
+    s = SeqSLAM().match(D).score
+    assert np.median(s[10:90]) > np.median(s[110:190])
+
+
+def test_revisit_mask_only_allowed_and_loop_found() -> None:
+    # A route of 150 frames, then the first 60 frames driven again.
+    x = _walk_features(150, dim=5, seed=8)
+    route = np.concatenate([x, x[:60] + 0.05])
+    n = len(route)
+    D = _l1(route, route)
+    q, r = np.arange(n)[:, None], np.arange(n)[None, :]
+    allowed = r < q - 50
+    for causal in (False, True):
+        m = SeqSLAM({"causal": causal}).match(D, allowed)
+        has = allowed.any(1)
+        np.testing.assert_array_equal(m.pred_ref[~has], -1)
+        assert np.all(m.score[~has] == -np.inf)
+        assert np.all(allowed[np.nonzero(has)[0], m.pred_ref[has]])
+        revisits = np.arange(150, n)
+        found = m.pred_ref[revisits] == revisits - 150
+        assert found.mean() > 0.9
+        # The revisits are more confident than the queries without a true loop.
+        assert np.median(m.score[revisits]) > np.median(m.score[60:150])
+
+
+def test_no_candidates_anywhere() -> None:
+    D = np.random.default_rng(0).random((5, 5)).astype(np.float32)
+    m = SeqSLAM().match(D, np.zeros((5, 5), bool))
+    assert np.all(m.pred_ref == -1) and np.all(m.score == -np.inf)
+    m = SeqSLAM().match(np.zeros((0, 4), np.float32))
+    assert m.pred_ref.shape == (0,)
+    m = SeqSLAM().match(np.zeros((3, 0), np.float32))
+    assert np.all(m.pred_ref == -1)
+
+
+def test_single_candidate_scores_zero_and_constant_matrix() -> None:
+    D = np.random.default_rng(0).random((20, 20)).astype(np.float32)
+    allowed = np.zeros((20, 20), bool)
+    allowed[:, 7] = True
+    m = SeqSLAM().match(D, allowed)
+    assert np.all(m.pred_ref == 7) and np.all(m.score == 0.0)
+    m = SeqSLAM().match(np.ones((15, 15), np.float32))
+    assert np.all(m.score == 0.0) and np.all((m.pred_ref >= 0) & (m.pred_ref < 15))
+
+
+def test_bad_input_and_config() -> None:
+    with pytest.raises(LcdError, match="NaN"):
+        SeqSLAM().match(np.full((3, 3), np.nan, np.float32))
+    with pytest.raises(LcdError, match="mask shape"):
+        SeqSLAM().match(np.zeros((3, 3)), np.ones((3, 2), bool))
+    for conf, key in [
+        ({"ds": -1}, "ds"),
+        ({"ds": 2.5}, "ds"),
+        ({"vmin": 0}, "vmin"),
+        ({"vmin": 1.3}, "vmax"),
+        ({"vskip": 0}, "vskip"),
+        ({"causal": "yes"}, "causal"),
+        ({"rwindow": True}, "rwindow"),
+        ({"window": 3}, "unknown parameter"),
+    ]:
+        with pytest.raises(ConfigError, match=key):
+            SeqSLAM(conf)
+
+
+def test_registered_and_defaults() -> None:
+    m = registry.create("matcher", "seqslam")
+    assert isinstance(m, SeqSLAM)
+    assert m.conf == {
+        "ds": 10, "vmin": 0.8, "vmax": 1.2, "vskip": 0.1, "contrast_window": 10, "rwindow": 10, "causal": False
+    }
+    # OpenSeqSLAM's five velocities 0.8 .. 1.2 give five distinct trajectories.
+    assert len(m.chains) == 5
