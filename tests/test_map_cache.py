@@ -259,3 +259,24 @@ def test_concurrent_writers_never_leave_a_corrupt_entry():
     assert not errors
     assert load_entry(path, meta, SPEC, vp) is not None
     assert not list(path.parent.glob("*.tmp"))
+
+
+def test_maps_at_frames_uses_the_full_sequence_cache_else_a_prefix(tmp_path):
+    from lcdbench.errors import ConfigError
+    from lcdbench.mapping.figures import draw_maps, maps_at_frames
+
+    seq = BoxSequence(n=6)
+    got = maps_at_frames(seq, [0, 2], SPEC)
+    assert seq.reads == 3  # frames 0..2 only
+    full = extract_maps(seq, {"ref": viewpoints(seq)}, SPEC, ("top_view", "voxels"))["ref"]
+    assert np.array_equal(got.top_view, full.top_view[[0, 2]])  # mapping is causal
+    assert np.array_equal(got.voxels, full.voxels[[0, 2]])
+    seq.reads = 0
+    again = maps_at_frames(seq, [5, 1], SPEC)
+    assert seq.reads == 0
+    assert np.array_equal(again.voxels, full.voxels[[5, 1]])
+    with pytest.raises(ConfigError, match="out of range"):
+        maps_at_frames(seq, [6], SPEC)
+    out = tmp_path / "maps.png"
+    draw_maps(again, [5, 1], SPEC, "SIMULATED test", out)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from ._common import not_implemented
+from ._common import dataset_option
 
 
 @click.group("show")
@@ -16,9 +16,26 @@ def command() -> None:
 @click.option("--sequence", "-s", default="00", show_default=True)
 @click.option("--frames", default="0,100,200", show_default=True, help="Comma-separated frame indices.")
 @click.option("--output", "-o", type=click.Path(), required=True)
-def maps(**kwargs) -> None:
-    """Top-view maps and voxel renderings side by side."""
-    not_implemented("lcdbench show maps", 4)
+@dataset_option
+def maps(sequence, frames, output, dataset) -> None:
+    """Top-view maps and voxel renderings side by side (as the paper's Fig. 1), at true poses."""
+    from ..errors import ConfigError
+    from ..maps import MapSpec
+    from ..mapping.figures import draw_maps, maps_at_frames
+    from ..registry import create_dataset
+
+    try:
+        idx = [int(f) for f in frames.split(",") if f.strip()]
+    except ValueError:
+        raise ConfigError(f"--frames must be comma-separated integers, got {frames!r}") from None
+    ds = create_dataset(dataset)
+    seq = ds.open(sequence)
+    spec = MapSpec()
+    batch = maps_at_frames(seq, idx, spec)
+    sim = dataset.split(":")[0] == "sim"
+    title = f"{'SIMULATED — ' if sim else ''}local maps of {dataset} sequence {sequence}"
+    draw_maps(batch, idx, spec, title, output)
+    click.echo(f"wrote {output}", err=True)
 
 
 @command.command("recon")

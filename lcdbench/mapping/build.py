@@ -74,6 +74,23 @@ def extract_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spec: Ma
     return {name: stored[name].to_batch(inputs, spec, conf["resolution_m"]) for name in vps}
 
 
+def cached_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spec: MapSpec,
+                inputs: tuple[str, ...], mapper_conf: dict | None = None) -> dict[str, MapBatch] | None:
+    """What extract_maps would return, when every set is in the cache; else None (nothing is built)."""
+    n = len(sequence)
+    vps = {name: _check_viewpoints(name, v, n) for name, v in viewpoints.items()}
+    conf = mapper_conf_for(spec, mapper_conf)
+    ident = sequence.identity()
+    out = {}
+    for name, vp in vps.items():
+        meta = entry_meta(ident, conf, spec, vp)
+        hit = load_entry(maps_dir() / f"{entry_key(meta)}.npz", meta, spec, vp, tuple(inputs))
+        if hit is None:
+            return None
+        out[name] = hit.to_batch(tuple(inputs), spec, conf["resolution_m"])
+    return out
+
+
 def build_view_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spec: MapSpec,
                     conf: dict[str, Any]) -> dict[str, ViewMaps]:
     """Run the mapper over the sequence and cut every viewpoint set's maps at each frame."""
