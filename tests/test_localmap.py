@@ -123,6 +123,13 @@ def test_rotation_is_applied():
     assert m.log_odds_at(np.array([[2.0, 11.0, 0.5]]))[0] > 0
 
 
+def test_non_finite_points_are_ignored():
+    m = LocalMapper()
+    pts = np.array([[5.0, 0.0, 0.0, 0], [np.nan, 1.0, 0.0, 0], [6.0, np.inf, 0.0, 0]], np.float32)
+    m.insert(pts, np.eye(4))
+    assert [tuple(k) for k in m.occupied_keys()] == [(10, 0, 0)]
+
+
 def test_bad_conf_is_a_config_error():
     with pytest.raises(ConfigError, match="unknown"):
         LocalMapper({"resolutoin_m": 0.2})

@@ -170,7 +170,7 @@ def corrupt_points(path: Path) -> None:
     with np.load(path, allow_pickle=False) as z:
         arrays = {k: z[k] for k in z.files}
     arrays["cell_rel"] = arrays["cell_rel"].copy()
-    arrays["cell_rel"][0, 0] += 1
+    arrays["cell_rel"][0, 0] += 1  # one coordinate of the first cell
     atomic_savez(path, **arrays)
 
 
@@ -224,7 +224,7 @@ def test_storage_is_compact():
     with np.load(path, allow_pickle=False) as z:
         assert z["voxels_packed"].dtype == np.uint8 and z["voxels_packed"].shape == (4, 32 * 32 * 16 // 8)
         assert z["top_view"].dtype == np.uint8
-        assert z["cell_rel"].dtype == np.int16
+        assert z["cell_rel"].dtype == np.int8 and z["cell_rel"].shape[0] == 3
 
 
 def test_concurrent_writers_never_leave_a_corrupt_entry():

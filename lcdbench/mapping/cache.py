@@ -1,7 +1,7 @@
 """The map cache: one compact .npz per (sequence, mapper conf, MapSpec, viewpoint set).
 
 An entry holds every input (top views as uint8, voxels bit-packed with np.packbits, points as
-int16 cell keys relative to each frame's sensor cell), so a later descriptor that needs another
+int8 cell keys relative to each frame's sensor cell, stored by column), so a later descriptor that needs another
 input still hits it. Points are always rebuilt from the stored integer keys by the same function,
 so a cold and a warm run return identical arrays. Entries are written atomically (temporary file
 and rename: concurrent runs never see half a file); a corrupt or partial entry (unreadable zip,
@@ -27,7 +27,7 @@ from .extract import to_view_frame, view_base
 log = logging.getLogger(__name__)
 
 #: Bump when anything changes what the mapper or the extraction computes.
-MAPS_VERSION = 1
+MAPS_VERSION = 2
 
 _ARRAYS = ("top_view", "voxels_packed", "cell_rel", "cell_offsets", "anchors", "sensor_z", "viewpoints")
 #: The stored arrays each input is made from (viewpoints are always read, to check them).
@@ -66,7 +66,7 @@ class ViewMaps:
 
     top_view: np.ndarray | None  # (n, H, W) uint8
     voxels_packed: np.ndarray | None  # (n, ceil(X*Y*Z / 8)) uint8
-    cell_rel: np.ndarray | None  # (m, 3) int16: cell key minus the frame's anchor
+    cell_rel: np.ndarray | None  # (3, m) int8/16: cell key minus the frame's anchor, by column
     cell_offsets: np.ndarray | None  # (n + 1,) int64
     anchors: np.ndarray | None  # (n, 3) int64: the sensor's cell key of each frame
     sensor_z: np.ndarray | None  # (n,) float64: the true pose's sensor height
@@ -93,12 +93,12 @@ class ViewMaps:
 
 def cells_to_points(rel: np.ndarray, offsets: np.ndarray, anchors: np.ndarray, sensor_z: np.ndarray,
                     viewpoints: np.ndarray, res: float) -> np.ndarray:
-    """Cell centres (m, 3) float32 in each frame's viewpoint frame, from stored cell keys."""
+    """Cell centres (m, 3) float32 in each frame's viewpoint frame, from stored cell keys rel (3, m)."""
     counts = np.diff(offsets)
     base = np.repeat(view_base(anchors, res, viewpoints, sensor_z), counts, axis=0)
     cos = np.repeat(np.cos(viewpoints[:, 2]).astype(np.float32), counts)
     sin = np.repeat(np.sin(viewpoints[:, 2]).astype(np.float32), counts)
-    x, y, z = to_view_frame(rel, res, base, cos, sin)
+    x, y, z = to_view_frame(rel.T, res, base, cos, sin)
     return np.stack([x, y, z], axis=1)
 
 
@@ -157,7 +157,7 @@ def _read(path: Path, meta: dict[str, Any], spec: MapSpec, viewpoints: np.ndarra
     }
     for k, a in arrays.items():
         if k == "cell_rel":
-            if a.ndim != 2 or a.shape[1] != 3 or a.dtype.kind != "i":
+            if a.ndim != 2 or a.shape[0] != 3 or a.dtype.kind != "i":
                 raise _Corrupt(f"cell_rel has shape {a.shape} and dtype {a.dtype}")
         elif a.shape != shapes[k][0] or a.dtype != np.dtype(shapes[k][1]):
             raise _Corrupt(f"{k} has shape {a.shape} and dtype {a.dtype}, expected {shapes[k][0]} {shapes[k][1]}")
@@ -165,6 +165,6 @@ def _read(path: Path, meta: dict[str, Any], spec: MapSpec, viewpoints: np.ndarra
         raise _Corrupt("its viewpoints differ from the requested ones")
     if "cell_rel" in arrays:
         off = arrays["cell_offsets"]
-        if off[0] != 0 or off[-1] != arrays["cell_rel"].shape[0] or (np.diff(off) < 0).any():
+        if off[0] != 0 or off[-1] != arrays["cell_rel"].shape[1] or (np.diff(off) < 0).any():
             raise _Corrupt("bad cell_offsets")
     return ViewMaps(**{k: arrays.get(k) for k in _ARRAYS})

@@ -8,10 +8,14 @@ shifted (cells leaving it are dropped); after every scan, columns whose centre l
 
 - hits: the scan is reduced to its unique cells (a scatter into a boolean array of the window),
   each hit cell gets +log(p_hit / (1 - p_hit)) once per scan, as in OctoMap's insertPointCloud;
-- misses (coarse free space): rays from the sensor to each unique hit cell are sampled every
-  `free_step_cells` cells up to one cell before the end point; each sampled cell that is not hit
-  in this scan gets log(p_miss / (1 - p_miss)) once. Points beyond the radius only clear space
-  along their ray up to the radius; points outside the vertical window are ignored.
+- misses (coarse free space): rays from the sensor to the centre of each unique end cell are
+  sampled every `free_step_cells` cells up to one cell before the end point; each sampled cell
+  that is not hit in this scan gets log(p_miss / (1 - p_miss)) once. Near the sensor, where the
+  rays crowd together, they are thinned: ray i starts at free_thinning * L_i * sqrt(u_i) (u_i
+  a golden-ratio sequence shifted every scan), so at distance t about (t / (0.75 L))^2 of the
+  rays are sampled, about as many as the cells they cross there; free_thinning = 0 samples every ray
+  from the sensor. Points beyond the radius only clear space along their ray up to the radius;
+  points outside the vertical window are ignored.
 
 Log-odds are clamped to [logit(clamp_min), logit(clamp_max)]. A cell is occupied when it has
 been observed (log-odds != 0; unobserved cells hold exactly 0) and its log-odds are >=
@@ -141,7 +145,12 @@ class LocalMapper:
 
     # -- insertion ------------------------------------------------------------------------------
     def insert(self, points: np.ndarray, pose: np.ndarray) -> None:
-        """Insert one scan: points (N, >=3) in the sensor frame, pose 4x4 sensor-to-world."""
+        """Insert one scan: points (N, >=3) in the sensor frame, pose 4x4 sensor-to-world
+        (non-finite points are ignored)."""
+        with np.errstate(invalid="ignore"):
+            self._insert(points, pose)
+
+    def _insert(self, points: np.ndarray, pose: np.ndarray) -> None:
         pose = np.asarray(pose, np.float64)
         points = np.asarray(points, np.float32)
         if points.ndim != 2 or points.shape[1] < 3:
@@ -170,7 +179,7 @@ class LocalMapper:
         ry += oc[1]
         rz += oc[2]
         nxy, nz = self.nxy, self.nz
-        ok = (rz >= 0) & (rz < nz)
+        ok = (rz >= 0) & (rz < nz) & np.isfinite(rr2)  # a stray NaN must not become a cell index
         # x and y lie inside the window (within the radius); all coordinates there are >= 0,
         # so truncation is floor.
         flat = (rx.astype(np.int32) * nxy + ry.astype(np.int32)) * nz + rz.astype(np.int32)
