@@ -47,9 +47,8 @@ def _inputs(score: Any, correct: Any, has_true_match: Any) -> tuple[np.ndarray, 
     correct = np.asarray(correct).reshape(-1)
     has_true = np.asarray(has_true_match).reshape(-1)
     if not (len(score) == len(correct) == len(has_true)):
-        raise LcdError(
-            f"metrics: score, correct and has_true_match differ in length ({len(score)}, {len(correct)}, {len(has_true)})"
-        )
+        lengths = f"{len(score)}, {len(correct)}, {len(has_true)}"
+        raise LcdError(f"metrics: score, correct and has_true_match differ in length ({lengths})")
     for name, a in (("correct", correct), ("has_true_match", has_true)):
         if a.dtype != bool and not (a.size == 0 or np.isin(a, (0, 1)).all()):
             raise LcdError(f"metrics: {name} must be boolean")

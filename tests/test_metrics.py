@@ -41,7 +41,8 @@ def brute_force(score: np.ndarray, correct: np.ndarray, has_true: np.ndarray) ->
         prev_r = r
     # ROC AUC: probability a correct query outranks a wrong one, ties count half.
     pos, neg = score[correct], score[~correct]
-    auc = ((pos[:, None] > neg[None, :]).sum() + 0.5 * (pos[:, None] == neg[None, :]).sum()) / (len(pos) * len(neg)) if len(neg) else math.nan
+    wins = (pos[:, None] > neg[None, :]).sum() + 0.5 * (pos[:, None] == neg[None, :]).sum()
+    auc = wins / (len(pos) * len(neg)) if len(neg) else math.nan
     return {"paper": best_paper, "strict": best_strict, "max_f1": best_f1, "ap": ap, "auc": auc}
 
 

@@ -27,16 +27,17 @@ Steps (OpenSeqSLAM: doContrastEnhancement, doFindMatches):
 Differences from OpenSeqSLAM, all at the borders or in the candidate mask:
 
 - Contrast windows at the ends of the reference sequence are shifted inwards so that every
-  window holds R + 1 references (OpenSeqSLAM truncates them to R/2 + 1, which bounds |z| lower
-  there, (n - 1) / sqrt(n), and so handicaps the first and last references).
+  window holds R + 1 references. OpenSeqSLAM truncates them (R/2 + 1 references at the very
+  ends); with n values |z| <= (n - 1) / sqrt(n), so truncation caps how good the first and
+  last references can look.
 - Sequence borders: OpenSeqSLAM leaves the first and last ds/2 queries unmatched and gives
   trajectories that leave the reference sequence infinite cost. Here every query is matched:
   query frames outside the sequence are dropped from the window (the trajectory is shorter,
   equally for all anchors of that query), and a trajectory cell beyond the first or last
   reference costs the mean of that query frame's enhanced row over its allowed references
-  (an average cell, about z = 0) instead of infinity. So the first and last references can be matched, and a revisit of the start of
-  the reference sequence can be found, at the price of a trajectory partly made of average
-  cells.
+  (an average cell, about z = 0) instead of infinity. So the first and last references can
+  be matched, and a revisit of the start of the reference sequence can be found, at the price
+  of a trajectory partly made of average cells.
 - Anchors instead of start indices: the match is the reference paired with the query itself
   (for v = 1 and the centred window this is OpenSeqSLAM's `min_idx + ds/2`), and Rwindow is
   measured around that reference.
@@ -50,8 +51,14 @@ Differences from OpenSeqSLAM, all at the borders or in the candidate mask:
   reference gets pred_ref -1, score -inf.
 
 The minimum used for the shift of step 1 is global (OpenSeqSLAM); in the causal variant it is
-the only quantity that looks beyond the current frame, and it does not change which reference
-is matched, only the score's scale.
+the only quantity that depends on later query frames. It never changes which reference is
+matched; it does enter the scores.
+
+Implementation: blocks of query rows; per block the enhanced rows are computed (window
+statistics in float64 from power-of-two partial sums, values in float32) into a rolling
+buffer, and the trajectory costs of all anchors are sums of shifted float32 slices of it, the
+partial sums shared between velocities whose trajectories coincide near the anchor. No
+(n_query, n_ref) intermediate is allocated beyond the input.
 """
 
 from __future__ import annotations
@@ -68,9 +75,26 @@ log = logging.getLogger(__name__)
 
 #: Query rows per block (sized so that one block's arrays stay in the CPU cache).
 _BLOCK_ROWS = 16
-#: Relative standard deviation below which a contrast window counts as flat (z = 0). Well above
-#: the float64 rounding of the window statistics, far below any real variation of float32 data.
+#: Standard deviation, relative to the row's largest magnitude, below which a contrast window
+#: counts as flat (z = 0): well above float64 rounding, far below real variation in float32 data.
 _FLAT_STD = 1e-5
+
+
+def _sliding_sums(a: np.ndarray, span: int) -> np.ndarray:
+    """Sums of `span` consecutive columns of `a` (m, n), one per start 0 .. n - span, built
+    from power-of-two partial sums (a handful of vectorised adds, no cumulative sum)."""
+    inner = a.shape[1] - span + 1
+    result = None
+    offset, width, level = 0, 1, a
+    while True:
+        if span & width:
+            term = level[:, offset : offset + inner]
+            result = term.copy() if result is None else np.add(result, term, out=result)
+            offset += width
+        if 2 * width > span:
+            return result
+        level = level[:, :-width] + level[:, width:]  # sums of 2 * width columns
+        width *= 2
 
 
 def _enhance_rows(
@@ -86,43 +110,41 @@ def _enhance_rows(
     else:
         h = window // 2
         span = min(2 * h + 1, nr)  # references per window
-        csum = np.zeros((q1 - q0, nr + 1))
-
-        def window_sums(a: np.ndarray) -> np.ndarray:
-            # Windows r - h .. r + h, shifted inwards at the ends so that each holds `span`.
-            np.cumsum(a, axis=1, dtype=np.float64, out=csum[:, 1:])
-            out_ = np.empty((q1 - q0, nr))
-            if span == nr:
-                out_[:] = csum[:, nr:]
-                return out_
-            inner = nr - span + 1  # the windows that start at 0 .. nr - span
-            out_[:, h : h + inner] = csum[:, span:] - csum[:, :inner]
-            out_[:, :h] = out_[:, h : h + 1]
-            out_[:, h + inner :] = out_[:, h + inner - 1 : h + inner]
-            return out_
-
-        xw = x if w is None else np.where(w, x, np.float32(0.0))
-        s1 = window_sums(xw)
-        s2 = window_sums(np.square(xw, dtype=np.float64))
-        if w is None:
-            n = np.float64(span)
-        else:
-            n = window_sums(w)
+        x64 = x.astype(np.float64)
+        if w is not None:
+            np.copyto(x64, 0.0, where=~w)
+        # Window statistics per window start (0 .. nr - span), in float64.
+        s1 = _sliding_sums(x64, span)
+        s2 = _sliding_sums(np.square(x64), span)
+        n = np.float64(span) if w is None else _sliding_sums(w.astype(np.float64), span)
         with np.errstate(divide="ignore", invalid="ignore"):
             mean = s1 / n
             s2 -= s1 * mean
-            s2 /= n - 1.0
-            std = np.sqrt(np.maximum(s2, 0.0, out=s2), out=s2)
-            scale = np.abs(xw).max(axis=1, keepdims=True).astype(np.float64)
-            flat = ~(std > _FLAT_STD * scale)
+            s2 /= n - 1.0  # sample variance
+            scale = np.abs(x64).max(axis=1, keepdims=True)
+            flat = ~(s2 > (_FLAT_STD * scale) ** 2)
             if w is not None:
                 flat |= n < 2
-            std[flat] = 1.0
-            np.subtract(x, mean, out=out, casting="unsafe")
-            np.divide(out, std, out=out, casting="unsafe")
-        out[flat] = 0.0
+            inv = s2.astype(np.float32)
+            np.sqrt(inv, out=inv)
+            np.divide(np.float32(1.0), inv, out=inv)
+        np.copyto(inv, np.float32(0.0), where=flat)  # flat window: z = 0
+        mean32 = mean.astype(np.float32)
+        # Centre r uses the window starting at r - h, shifted inwards at both ends.
+        inner = nr - span + 1
+        if span == nr:
+            np.subtract(x, mean32, out=out)
+            out *= inv
+        else:
+            mid = slice(h, h + inner)
+            np.subtract(x[:, mid], mean32, out=out[:, mid])
+            out[:, mid] *= inv
+            np.subtract(x[:, :h], mean32[:, :1], out=out[:, :h])
+            out[:, :h] *= inv[:, :1]
+            np.subtract(x[:, h + inner :], mean32[:, -1:], out=out[:, h + inner :])
+            out[:, h + inner :] *= inv[:, -1:]
     if w is not None:
-        out[~w] = np.inf
+        np.copyto(out, np.float32(np.inf), where=~w)
     return float(out.min()) if out.size else np.inf
 
 
@@ -222,10 +244,22 @@ class SeqSLAM(Matcher):
         ]
 
     # -- trajectory costs of one block of queries -------------------------------------------
-    def _block_costs(self, padded: np.ndarray, q0: int, b: int, nr: int, bufs: list[list[np.ndarray]], total: np.ndarray, tmp: np.ndarray) -> np.ndarray:
+    def _block_costs(
+        self,
+        padded: np.ndarray,
+        b: int,
+        nr: int,
+        bufs: list[list[np.ndarray]],
+        total: np.ndarray,
+        tmp: np.ndarray,
+    ) -> np.ndarray:
+        """Cost (b, nr) of every anchor for the first b queries of the rolling buffer `padded`
+        (its row k + i holds window frame k of query i), the minimum over velocities; written
+        into `total`."""
+
         def term(k: int, rel: int) -> np.ndarray:
             col = self.pad_left + rel
-            return padded[q0 + k : q0 + k + b, col : col + nr]
+            return padded[k : k + b, col : col + nr]
 
         paths: list[list[tuple[tuple[int, int], np.ndarray]]] = [[], []]
         total = total[:b]
@@ -256,12 +290,13 @@ class SeqSLAM(Matcher):
                 np.minimum(total, tmp, out=total)
         return total
 
-    def _fill(self, dist: np.ndarray, allowed: np.ndarray | None, present: np.ndarray, p0: int, rows: np.ndarray) -> float:
+    def _fill(
+        self, dist: np.ndarray, allowed: np.ndarray | None, present: np.ndarray, p0: int, rows: np.ndarray
+    ) -> float:
         """Fill `rows` with padded rows p0.. (padded row p holds query frame p - centre):
         enhanced values between pads holding the row's mean (references beyond the ends cost
-        an average cell); frames outside
-        the sequence or without any allowed reference are all 0 (dropped from the sums).
-        Returns the minimum over allowed entries."""
+        an average cell); frames outside the sequence or without any allowed reference are all
+        0 (dropped from the sums). Returns the minimum over allowed entries."""
         nq, nr = dist.shape
         a, b = p0 - self.centre, p0 - self.centre + len(rows)
         lo, hi = max(a, 0), min(b, nq)
@@ -318,7 +353,7 @@ class SeqSLAM(Matcher):
                 window[:ds] = window[B : B + ds]
                 gmin = min(gmin, self._fill(dist, allowed, present, q0 + ds, window[ds:]))
             b = min(B, nq - q0)
-            cost = self._block_costs(window, 0, b, nr, bufs, total, tmp)
+            cost = self._block_costs(window, b, nr, bufs, total, tmp)
             bb, bv, sv = _best_and_second(cost, half)
             best[q0 : q0 + b], best_val[q0 : q0 + b], second[q0 : q0 + b] = bb, bv, sv
             for i in np.nonzero(present[q0 : q0 + b] & ~np.isfinite(bv))[0]:
