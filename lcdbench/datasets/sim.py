@@ -109,6 +109,7 @@ class SimDataset(Dataset):
     """The embedded simulator: a procedural city per sequence scanned by a simulated HDL-64E."""
 
     name = "sim"
+    simulated = True
 
     def __init__(self, arg: str | None = None) -> None:
         super().__init__(arg)
