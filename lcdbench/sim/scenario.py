@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass
+from functools import partial
 from typing import Callable
 
 import numpy as np
@@ -34,6 +35,13 @@ class Scenario:
         return "sim-" + h.hexdigest()[:16]
 
 
+def _build(streets: list[np.ndarray], plane: np.ndarray, conf: C.CityConfig, seed: int, grid: bool) -> World:
+    """Build a world (a module-level function so that scenarios pickle)."""
+    from .city import build_world
+
+    return build_world(streets, plane, conf, C.rng(C.STREAM_WORLD, seed), trim_ends=grid, markings=grid)
+
+
 def _city_plane(rng: np.random.Generator, conf: C.CityConfig) -> np.ndarray:
     slope = rng.uniform(0.3, 1.0) * conf.max_slope
     a = rng.uniform(-np.pi, np.pi)
@@ -44,7 +52,6 @@ def procedural(seq: str, frames: int | None = None, spec: C.SeqSpec | None = Non
                conf: C.CityConfig = C.CITY, sensor: C.SensorConfig = C.SENSOR) -> Scenario:
     """Sequence `seq` of the procedural city: the first `frames` frames of its full route
     (spec: its length and revisit style; default: the SEQUENCES table)."""
-    from .city import build_world
     from .roads import make_grid, plan_route
     from .trajectory import drive, ego_path, poses_on_plane
 
@@ -62,9 +69,7 @@ def procedural(seq: str, frames: int | None = None, spec: C.SeqSpec | None = Non
     poses = poses_on_plane(xy[:n], yaw[:n], plane, sensor.mount_height_m)
     streets = grid.streets()
 
-    def build() -> World:
-        return build_world(streets, plane, conf, C.rng(C.STREAM_WORLD, k))
-
+    build = partial(_build, streets, plane, conf, k, True)
     params = {"kind": "procedural", "seq": seq, "spec": vars(spec), "frames": n,
               "city": conf.as_dict(), "sensor": sensor.as_dict()}
     world_key = f"procedural:{seq}:{C.SIM_VERSION}:{json.dumps([vars(spec), conf.as_dict()], sort_keys=True)}"
@@ -77,7 +82,6 @@ def along_route(route_poses: np.ndarray, seq: str = "00", frames: int | None = N
     """A sequence driving along given sensor-to-world poses (z up): a world is built around the
     route with nothing on the road. The poses keep their x, y and heading; height and tilt
     follow a ground plane fitted under the route."""
-    from .city import build_world
     from .trajectory import densify, fit_ground, poses_on_plane
 
     route_poses = np.asarray(route_poses, dtype=np.float64)
@@ -95,9 +99,7 @@ def along_route(route_poses: np.ndarray, seq: str = "00", frames: int | None = N
     digest = hashlib.sha256(np.ascontiguousarray(route_poses).tobytes()).hexdigest()[:16]
     k = int(digest[:8], 16)
 
-    def build() -> World:
-        return build_world([street], plane, conf, C.rng(C.STREAM_WORLD, k), trim_ends=False, markings=False)
-
+    build = partial(_build, [street], plane, conf, k, False)
     if times is None:
         times = np.arange(len(route_poses)) / C.RATE_HZ
     params = {"kind": "route", "route": digest, "seq": seq, "frames": n, "city": conf.as_dict(),

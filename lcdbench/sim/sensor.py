@@ -106,13 +106,17 @@ class LidarSim:
         self.ground_id = self.scene.add_triangles(o3d.core.Tensor(gv), o3d.core.Tensor(gt))
         self.dirs = beam_directions(sensor)
         self._rays = np.empty((len(self.dirs), 6), dtype=np.float32)
+        # Reflectance by primitive id; the last entry serves rays that hit nothing.
+        self.tri_refl_ext = np.concatenate([self.tri_refl, np.zeros(1, np.float32)])
+        self._refl_o = np.array(world.refl_origin, dtype=np.float32)
+        self._refl_inv = np.float32(1.0 / world.refl_res)
 
     def cast(self, pose: np.ndarray) -> dict[str, np.ndarray]:
         """Noise-free cast from a sensor-to-world pose: t_hit (inf: no hit), geometry_ids,
         primitive_ids, primitive_normals (numpy arrays, one row per beam direction)."""
         rot = pose[:3, :3].astype(np.float32)
         self._rays[:, :3] = pose[:3, 3].astype(np.float32)
-        np.matmul(self.dirs, rot.T, out=self._rays[:, 3:])
+        self._rays[:, 3:] = self.dirs @ rot.T  # (a strided matmul output is 100x slower)
         out = self.scene.cast_rays(self._o3c.Tensor.from_numpy(self._rays))
         return {k: out[k].numpy() for k in ("t_hit", "geometry_ids", "primitive_ids", "primitive_normals")}
 
@@ -124,32 +128,37 @@ class LidarSim:
 
     def scan(self, pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """One scan (N, 4) float32 x, y, z, intensity in the sensor frame, with range noise,
-        dropout and intensity drawn from rng."""
+        dropout and intensity drawn from rng (a fixed number of draws per scan)."""
         sen = self.sensor
         out = self.cast(pose)
+        n = len(self.dirs)
         t = out["t_hit"]
-        idx = np.flatnonzero((t <= sen.max_range_m) & (t >= sen.min_range_m))
-        t = t[idx]
-        geo = out["geometry_ids"][idx]
-        prim = out["primitive_ids"][idx]
-        dirs_s = self.dirs[idx]
-        d_world = self._rays[idx, 3:]
-        cos = np.abs(np.einsum("ij,ij->i", out["primitive_normals"][idx], d_world))
-        refl = np.empty(len(idx), dtype=np.float32)
-        on_ground = geo == self.ground_id
-        if len(self.tri_refl):
-            refl[~on_ground] = self.tri_refl[prim[~on_ground]]
-        hit_ground = pose[:3, 3][None, :] + d_world[on_ground] * t[on_ground, None]
-        refl[on_ground] = self.world.ground_reflectance(hit_ground[:, 0], hit_ground[:, 1])
-        r = t + rng.standard_normal(len(t), dtype=np.float32) * np.float32(sen.range_noise_m)
+        valid = (t <= sen.max_range_m) & (t >= sen.min_range_m)
+        t = np.where(valid, t, np.float32(1.0))
+        d_world = self._rays[:, 3:]
+        cos = np.abs(np.einsum("ij,ij->i", out["primitive_normals"], d_world))
+        on_ground = out["geometry_ids"] == self.ground_id
+        refl = self.tri_refl_ext[np.minimum(out["primitive_ids"], len(self.tri_refl_ext) - 1)]
+        g = np.flatnonzero(on_ground & valid)
+        o = pose[:3, 3].astype(np.float32)
+        gx = o[0] + d_world[g, 0] * t[g]
+        gy = o[1] + d_world[g, 1] * t[g]
+        refl[g] = self._ground_refl(gx, gy)
+        r = t + rng.standard_normal(n, dtype=np.float32) * np.float32(sen.range_noise_m)
         snr = refl * cos * (np.float32(50.0) / r) ** 2
-        p_keep = (1.0 - sen.dropout) * (1.0 - np.exp(-sen.snr_gain * snr))
-        keep = rng.random(len(t), dtype=np.float32) < p_keep
-        falloff = 1.0 / (1.0 + (r / np.float32(45.0)) ** 3)
-        inten = refl * (np.float32(0.75) + np.float32(0.25) * cos) * falloff
-        inten *= 1.0 + rng.standard_normal(len(t), dtype=np.float32) * np.float32(sen.intensity_noise)
-        inten = np.round(np.clip(inten, 0.0, 0.99) * 100) / 100
-        pts = np.empty((int(keep.sum()), 4), dtype=np.float32)
-        pts[:, :3] = dirs_s[keep] * r[keep, None]
-        pts[:, 3] = inten[keep]
-        return pts
+        p_keep = np.float32(1.0 - sen.dropout) * (np.float32(1.0) - np.exp(np.float32(-sen.snr_gain) * snr))
+        keep = valid & (rng.random(n, dtype=np.float32) < p_keep)
+        inten = refl * (np.float32(0.75) + np.float32(0.25) * cos) / (np.float32(1.0) + (r * np.float32(1 / 45.0)) ** 3)
+        inten *= np.float32(1.0) + rng.standard_normal(n, dtype=np.float32) * np.float32(sen.intensity_noise)
+        pts = np.empty((n, 4), dtype=np.float32)
+        np.multiply(self.dirs, r[:, None], out=pts[:, :3])
+        pts[:, 3] = np.round(np.clip(inten, 0.0, 0.99) * np.float32(100)) / np.float32(100)
+        return pts[keep]
+
+    def _ground_refl(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        h, w = self.world.refl_map.shape
+        i = ((x - self._refl_o[0]) * self._refl_inv).astype(np.int32)
+        j = ((y - self._refl_o[1]) * self._refl_inv).astype(np.int32)
+        np.clip(i, 0, h - 1, out=i)
+        np.clip(j, 0, w - 1, out=j)
+        return self.world.refl_map[i, j]
