@@ -110,8 +110,12 @@ class M2DP(Descriptor):
         a = self.signature_matrix(points)
         if not a.any():
             return np.zeros(self.dim, np.float32)
-        u, _, vt = np.linalg.svd(a, full_matrices=False)
-        d = np.concatenate([u[:, 0], vt[0]])
+        # leading singular pair from the small Gram matrix A A^T: a full SVD with u and v costs
+        # 10-20x more here and the other singular vectors are not used
+        _, vec = np.linalg.eigh(a @ a.T)
+        u1 = vec[:, -1]
+        v1 = a.T @ u1
+        d = np.concatenate([u1, v1 / np.linalg.norm(v1)])
         if d.sum() < 0:
             d = -d
         return d.astype(np.float32)

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
+from click.testing import CliRunner
 
 from lcdbench import registry
+from lcdbench.cli import cli
 from lcdbench.descriptors.m2dp import M2DP, _principal_frame
 from lcdbench.errors import ConfigError
 from lcdbench.maps import MapBatch
@@ -146,3 +149,15 @@ def test_kitti_consecutive_scans_are_closer(kitti_root: Path) -> None:
     f = m.describe(batch(*scans))
     d = m.distance(f[:1], f[1:])[0]
     assert d[0] < d[1], d
+
+
+@pytest.mark.parametrize("protocol", ["T1_R1", "revisit"])
+def test_runs_through_lcdbench_run(tmp_path: Path, protocol: str) -> None:
+    """60 simulated frames (the maps are shared with the other quick runs of the session)."""
+    out = tmp_path / "run"
+    args = ["run", "--descriptor", "m2dp", "--protocol", protocol, "--sequence", "00", "--frames", "60", "--out", str(out)]
+    res = CliRunner().invoke(cli, args)
+    assert res.exit_code == 0, res.output + repr(res.exception)
+    result = json.loads((out / "result.json").read_text())
+    assert result["descriptor"] == "m2dp" and result["n_frames"] == {"00": 60}
+    assert result["descriptor_conf"] == registry.load("descriptor", "m2dp").default_conf

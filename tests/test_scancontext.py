@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
+from click.testing import CliRunner
 
 from lcdbench import registry
+from lcdbench.cli import cli
 from lcdbench.descriptors.scancontext import MAX_DISTANCE, ScanContext
 from lcdbench.errors import ConfigError, LcdError
 from lcdbench.maps import MapBatch
@@ -213,3 +216,15 @@ def test_kitti_consecutive_scans_are_closer(kitti_root: Path) -> None:
         f = sc.describe(batch(s94, s95, s198))
         d = sc.distance(f[:1], f[1:])[0]
         assert d[0] < d[1], (conf, d)
+
+
+@pytest.mark.parametrize("protocol", ["T1_R1", "revisit"])
+def test_runs_through_lcdbench_run(tmp_path: Path, protocol: str) -> None:
+    """60 simulated frames (the maps are shared with the other quick runs of the session)."""
+    out = tmp_path / "run"
+    args = ["run", "--descriptor", "scancontext", "--protocol", protocol, "--sequence", "00", "--frames", "60", "--out", str(out)]
+    res = CliRunner().invoke(cli, args)
+    assert res.exit_code == 0, res.output + repr(res.exception)
+    result = json.loads((out / "result.json").read_text())
+    assert result["descriptor"] == "scancontext" and result["n_frames"] == {"00": 60}
+    assert result["descriptor_conf"] == registry.load("descriptor", "scancontext").default_conf
