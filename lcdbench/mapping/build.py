@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import time
 from typing import Any
 
 import numpy as np
@@ -63,15 +64,26 @@ def extract_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spec: Ma
             hit = load_entry(paths[name], metas[name], spec, vps[name], inputs)
             if hit is not None:
                 stored[name] = hit
+    hits = set(stored)
     todo = {name: vps[name] for name in vps if name not in stored}
+    build_s = 0.0
     if todo:
         log.info("building local maps of sequence %s for %s", sequence.id, sorted(todo))
+        t0 = time.perf_counter()
         built = build_view_maps(sequence, todo, spec, conf)
+        build_s = time.perf_counter() - t0
         for name, maps in built.items():
             stored[name] = maps
             if cache:
                 save_entry(paths[name], metas[name], maps)
-    return {name: stored[name].to_batch(inputs, spec, conf["resolution_m"]) for name in vps}
+    out = {}
+    for name in vps:
+        batch = stored[name].to_batch(inputs, spec, conf["resolution_m"])
+        batch.extra["from_cache"] = name in hits
+        if name not in hits:
+            batch.extra["mapping_s"] = build_s
+        out[name] = batch
+    return out
 
 
 def cached_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spec: MapSpec,
