@@ -6,7 +6,7 @@ counting only columns non-empty in both, minimised over all circular column shif
 rotation of the cloud about z does not change it. Computed for blocks of pairs at once as one
 matrix product of the queries' unit columns against every circularly shifted reference.
 
-Choices where the original leaves room (documented in CONTRIBUTING.md as well):
+Choices where the original leaves room:
 
 - heights: the original adds the LiDAR mounting height (2.0 m in its code) to z so that ground
   returns are about >= 0, and an empty bin is 0. Here too (`lidar_height`, default 2.0), and
@@ -19,6 +19,8 @@ Choices where the original leaves room (documented in CONTRIBUTING.md as well):
   get MAX_DISTANCE (2.0, above any real distance, which lies in [0, 1] for heights >= 0).
   The original's further alignment by sector key, which restricts the shift search, is not done:
   every shift is searched.
+- range: lcdbench's `points` input holds the local map within 30 m, so with the original's 80 m
+  only the inner 8 of 20 rings are filled; `max_range: 30.0` spreads the rings over the map.
 """
 
 from __future__ import annotations
@@ -36,9 +38,7 @@ logger = logging.getLogger(__name__)
 
 #: Distance given to references that ring-key pre-selection leaves out.
 MAX_DISTANCE = 2.0
-#: No column non-empty in both contexts: zero similarity.
-NO_OVERLAP_DISTANCE = 1.0
-#: Working memory per chunk of the all-pairs distance, in bytes (float64 / complex128 arrays).
+#: Size of each block's float32 arrays in the all-pairs distance, in bytes.
 _CHUNK_BYTES = 16 * 2**20
 
 
