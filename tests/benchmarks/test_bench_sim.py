@@ -1,0 +1,39 @@
+"""Simulator benchmarks: ms per simulated HDL-64E scan (target <= 30 ms, DESIGN.md) and the
+ray cast alone; the world is built before timing starts."""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+
+from lcdbench.datasets.sim import SimDataset, SimSequence
+
+
+@pytest.fixture(scope="module")
+def seq() -> SimSequence:
+    s = SimDataset().open("00")
+    s.points(0)  # build the world and the scene
+    return s
+
+
+def test_sim_scan(benchmark, seq: SimSequence) -> None:
+    frames = itertools.cycle(range(0, len(seq), 7))
+    pts = benchmark(lambda: seq.points(next(frames)))
+    assert pts.shape[1] == 4 and len(pts) > 50_000
+
+
+def test_sim_raycast_only(benchmark, seq: SimSequence) -> None:
+    frames = itertools.cycle(range(0, len(seq), 7))
+    out = benchmark(lambda: seq.lidar.cast(seq.poses[next(frames)]))
+    assert len(out["t_hit"]) == len(seq.lidar.dirs)
+
+
+def test_sim_world_build(benchmark) -> None:
+    from lcdbench.sim.scenario import procedural
+    from lcdbench.sim.sensor import LidarSim
+    from lcdbench.sim.config import SENSOR
+
+    scen = procedural("09", frames=1)
+    sim = benchmark.pedantic(lambda: LidarSim(scen.build_world(), SENSOR), rounds=1, iterations=1)
+    assert len(sim.tri_refl) > 10_000
