@@ -161,7 +161,10 @@ def run_grid(cells: list[Cell], executor: Executor, precompute_maps: bool = True
     outcome = BenchOutcome()
     todo = []
     for c in cells:
-        (outcome.finished_before if is_finished(c) else todo).append(c)
+        if is_finished(c):
+            outcome.finished_before.append(c.label)
+        else:
+            todo.append(c)
     if outcome.finished_before:
         log.info("%d of %d cells already finished", len(outcome.finished_before), len(cells))
     tasks: list[Any] = map_tasks(todo) if (precompute_maps and todo) else []

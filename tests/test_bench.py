@@ -1,0 +1,68 @@
+"""The bench grid resumes: only unfinished cells run again, half-written cells are not finished."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+import lcdbench.bench as bench
+from lcdbench.executors import InlineExecutor
+from lcdbench.protocol import expand_protocols
+
+FRAMES = 30
+
+
+def _cells(out: Path) -> list[bench.Cell]:
+    return bench.grid(["sad"], expand_protocols("T0_R0,T1_R1"), seeds=2, out=out, sequences=("00",),
+                      frames=FRAMES, matcher="nearest")
+
+
+def test_grid_shape(tmp_path: Path) -> None:
+    cells = _cells(tmp_path)
+    assert len(cells) == 4
+    assert len({c.out_dir for c in cells}) == 4
+    assert {c.protocol.seed for c in cells} == {0, 1}
+
+
+def test_resume_after_interruption(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    cells = _cells(tmp_path)
+    real_run = bench.run
+    calls: list[str] = []
+    interrupt = [True]
+
+    def flaky(config, out_dir, command=None):
+        calls.append(str(out_dir))
+        if len(calls) == 3 and interrupt.pop():
+            raise KeyboardInterrupt  # the user pressed Ctrl-C in the third cell
+        return real_run(config, out_dir, command=command)
+
+    monkeypatch.setattr(bench, "run", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        bench.run_grid(cells, InlineExecutor())
+    finished = [c for c in cells if bench.is_finished(c)]
+    assert len(finished) == 2
+
+    # A half-written cell (truncated result.json) is not taken as finished.
+    broken = finished[1]
+    (Path(broken.out_dir) / "result.json").write_text('{"schema_version": 1, "metr')
+    assert not bench.is_finished(broken)
+
+    calls.clear()
+    interrupt.append(False)
+    outcome = bench.run_grid(cells, InlineExecutor())
+    assert sorted(outcome.finished_before) == [finished[0].label]
+    assert len(outcome.ran) == 3 and not outcome.failed
+    assert sorted(calls) == sorted(c.out_dir for c in cells if c is not finished[0])
+    assert all(bench.is_finished(c) for c in cells)
+
+    calls.clear()
+    outcome = bench.run_grid(cells, InlineExecutor())
+    assert calls == [] and len(outcome.finished_before) == 4
+
+
+def test_failed_cell_is_reported_not_fatal(tmp_path: Path) -> None:
+    cells = bench.grid(["sad"], expand_protocols("T0_R0"), 1, tmp_path, sequences=("77",), frames=FRAMES)
+    outcome = bench.run_grid(cells, InlineExecutor(), precompute_maps=False)
+    assert list(outcome.failed) == [cells[0].label]
+    assert "no sequence '77'" in outcome.failed[cells[0].label]

@@ -1,0 +1,84 @@
+"""`lcdbench run` end to end on a tiny simulated sequence."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from lcdbench.cli import cli
+from lcdbench.pipeline import RunConfig, run
+from lcdbench.protocol import load_protocol
+from lcdbench.result import ARRAY_KEYS, Result
+
+FRAMES = 60
+
+
+@pytest.fixture(scope="module")
+def t0_result(tmp_path_factory: pytest.TempPathFactory) -> Result:
+    out = tmp_path_factory.mktemp("run") / "t0"
+    cfg = RunConfig(descriptor="sad", protocol=load_protocol("T0_R0"), sequences=("00",), frames=FRAMES)
+    return run(cfg, out)
+
+
+def test_no_noise_is_perfect(t0_result: Result) -> None:
+    m = t0_result.metrics
+    assert m["recall_at_100p"]["paper"] == 1.0
+    assert m["recall_at_100p"]["strict"] == 1.0
+    assert t0_result.arrays["correct"].all()
+    np.testing.assert_array_equal(t0_result.arrays["pred_ref"], np.arange(FRAMES))
+
+
+def test_envelope(t0_result: Result) -> None:
+    folder = Path(t0_result.info["run_dir"])
+    data = json.loads((folder / "result.json").read_text())
+    for key in ("schema_version", "lcdbench_version", "created_utc", "machine", "git_commit", "config",
+                "descriptor", "protocol", "dataset", "sequences", "metrics", "per_sequence", "timings"):
+        assert key in data, key
+    assert data["simulated"] is True
+    assert set(data["metrics"]["recall_at_100p"]) == {"paper", "strict"}
+    for key in ("roc_auc", "max_f1", "average_precision"):
+        assert key in data["metrics"]
+    assert set(data["per_sequence"]) == {"00"}
+    assert {"mapping_ms_per_frame", "descriptor_ms_per_frame", "matching_ms_total"} <= set(data["timings"])
+    with np.load(folder / "arrays.npz", allow_pickle=False) as z:
+        assert set(ARRAY_KEYS) <= set(z.files)
+        assert z["correct"].dtype == bool and z["has_true_match"].dtype == bool
+        assert len(z["score"]) == FRAMES
+
+
+def test_metrics_recomputable_from_arrays(t0_result: Result) -> None:
+    from lcdbench.metrics import lcd_metrics
+
+    a = Result.load(t0_result.info["run_dir"]).arrays
+    again = lcd_metrics(a["score"], a["correct"], a["has_true_match"])
+    assert again["recall_at_100p"] == t0_result.metrics["recall_at_100p"]
+
+
+def test_cli_run_and_warm_cache(tmp_path: Path) -> None:
+    args = ["run", "-d", "sad", "-p", "T5_R1", "-s", "00", "-n", "40", "-m", "nearest"]
+    res = CliRunner().invoke(cli, [*args, "-o", str(tmp_path / "a")])
+    assert res.exit_code == 0, res.output
+    assert "sad" in res.output and "T5_R1" in res.output and "SIMULATED" in res.output
+    first = Result.load(tmp_path / "a", arrays=False)
+    assert first.timings["maps_from_cache"] is False
+    res = CliRunner().invoke(cli, [*args, "-o", str(tmp_path / "b")])
+    assert res.exit_code == 0, res.output
+    second = Result.load(tmp_path / "b", arrays=False)
+    assert second.timings["maps_from_cache"] is True
+    assert second.metrics == first.metrics
+
+
+def test_unknown_sequence(tmp_path: Path) -> None:
+    res = CliRunner().invoke(cli, ["run", "-d", "sad", "-p", "T1_R1", "-s", "99", "-o", str(tmp_path)])
+    assert res.exit_code == 2
+    assert "no sequence '99'" in res.output
+
+
+def test_unknown_descriptor_names_closest(tmp_path: Path) -> None:
+    res = CliRunner().invoke(cli, ["run", "-d", "sda", "-p", "T1_R1", "-o", str(tmp_path)])
+    assert res.exit_code == 2
+    assert "did you mean 'sad'" in res.output
