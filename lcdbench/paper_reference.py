@@ -5,7 +5,7 @@ from __future__ import annotations
 from .protocol import PAPER_PROTOCOLS
 
 #: Where these numbers come from, printed beside them in every report.
-SOURCE = "Yin et al. 2018, KITTI 00/09/10, Titan X (the paper's Tables I and III)"
+SOURCE = "Yin et al. 2018: KITTI 00, 09, 10 on a Titan X"
 
 #: Table I: recall at 100% precision (fraction), descriptor -> protocol -> value.
 RECALL_AT_100P = {

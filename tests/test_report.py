@@ -1,0 +1,85 @@
+"""Reports: golden markdown from golden run folders, seed aggregation, mixing warnings."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from lcdbench.cli import cli
+from lcdbench.reporting import make_report
+from lcdbench.reporting.collect import aggregate, load_runs
+
+DATA = Path(__file__).resolve().parent / "data"
+GOLDEN_RUNS = DATA / "golden_runs"
+GOLDEN_MD = DATA / "golden_report.md"
+
+
+def test_golden_markdown(tmp_path: Path) -> None:
+    out = make_report([GOLDEN_RUNS], tmp_path / "report.md")
+    text = out.read_text()
+    if os.environ.get("LCDBENCH_UPDATE_GOLDEN") == "1":
+        GOLDEN_MD.write_text(text)
+    assert text == GOLDEN_MD.read_text()
+    for png in ("pr_T1_R1.png", "pr_T10_R1.5.png", "auc.png"):
+        assert (tmp_path / png).stat().st_size > 1000
+        assert f"]({png})" in text
+
+
+def test_golden_content_is_labelled() -> None:
+    text = GOLDEN_MD.read_text()
+    assert "SIMULATED" in text
+    assert "The paper's Table I" in text and "The paper's Table III" in text
+    assert "Warning" not in text
+
+
+def test_seed_aggregation() -> None:
+    df = pd.DataFrame({
+        "descriptor": ["a", "a", "a", "b"], "protocol": ["P", "P", "P", "P"],
+        "recall_paper": [0.1, 0.2, 0.6, 0.5],
+    })
+    for col in ("recall_strict", "roc_auc", "max_f1", "average_precision", "descriptor_ms_per_frame",
+                "mapping_ms_per_frame", "matching_ms_total"):
+        df[col] = 1.0
+    agg = aggregate(df).set_index("descriptor")
+    assert agg.loc["a", "recall_paper_mean"] == pytest.approx(0.3)
+    assert agg.loc["a", "recall_paper_std"] == pytest.approx(np.std([0.1, 0.2, 0.6], ddof=1))
+    assert agg.loc["a", "n_seeds"] == 3
+    assert np.isnan(agg.loc["b", "recall_paper_std"]) and agg.loc["b", "n_seeds"] == 1
+
+
+def test_mixed_machines_warn(tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    shutil.copytree(GOLDEN_RUNS, runs)
+    one = next(runs.iterdir()) / "result.json"
+    data = json.loads(one.read_text())
+    data["machine"]["node"] = "other-host"
+    data["dataset"] = "kitti:/data/kitti"
+    one.write_text(json.dumps(data))
+    text = make_report([runs], tmp_path / "r.md", figures=False).read_text()
+    assert "results mix machines" in text and "results mix datasets" in text
+
+
+def test_cli_formats(tmp_path: Path) -> None:
+    for fmt in ("md", "csv", "json"):
+        out = tmp_path / f"r.{fmt}"
+        res = CliRunner().invoke(cli, ["report", str(GOLDEN_RUNS), "-o", str(out), "--format", fmt, "--no-figures"])
+        assert res.exit_code == 0, res.output
+    rows = json.loads((tmp_path / "r.json").read_text())
+    assert len(rows) == 4 and {"descriptor", "protocol", "recall_paper_mean", "n_seeds"} <= set(rows[0])
+    assert "recall_paper_mean" in (tmp_path / "r.csv").read_text().splitlines()[0]
+
+
+def test_no_results_is_one_line_error(tmp_path: Path) -> None:
+    res = CliRunner().invoke(cli, ["report", str(tmp_path), "-o", str(tmp_path / "r.md")])
+    assert res.exit_code == 2 and "no result.json found" in res.output
+
+
+def test_loads_every_golden_run() -> None:
+    assert len(load_runs([GOLDEN_RUNS])) == 8
