@@ -280,3 +280,14 @@ def test_maps_at_frames_uses_the_full_sequence_cache_else_a_prefix(tmp_path):
     out = tmp_path / "maps.png"
     draw_maps(again, [5, 1], SPEC, "SIMULATED test", out)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_unwritable_cache_only_warns(tmp_path, monkeypatch, caplog):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv("LCDBENCH_CACHE", str(blocker))
+    seq = BoxSequence(n=2)
+    with caplog.at_level(logging.WARNING, logger="lcdbench.mapping.build"):
+        out = extract_maps(seq, {"ref": viewpoints(seq)}, SPEC, ("top_view",))
+    assert out["ref"].top_view.shape == (2, 64, 64)
+    assert any("could not write" in r.getMessage() for r in caplog.records)

@@ -75,7 +75,10 @@ def extract_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spec: Ma
         for name, maps in built.items():
             stored[name] = maps
             if cache:
-                save_entry(paths[name], metas[name], maps)
+                try:
+                    save_entry(paths[name], metas[name], maps)
+                except OSError as e:
+                    log.warning("could not write map cache entry %s (%s); continuing without it", paths[name], e)
     out = {}
     for name in vps:
         batch = stored[name].to_batch(inputs, spec, conf["resolution_m"])
