@@ -116,4 +116,5 @@ def test_runs_through_lcdbench_run(registered: None, tmp_path: Path) -> None:
     res = CliRunner().invoke(cli, args)
     assert res.exit_code == 0, res.output + repr(res.exception)
     result = json.loads((out / "result.json").read_text())
-    assert NAME in json.dumps(result.get("config", result))
+    assert result["descriptor"] == NAME and result["n_frames"] == {"00": 60}
+    assert result["descriptor_conf"] == {"rings": 4, "bins": 8}
