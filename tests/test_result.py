@@ -52,3 +52,13 @@ def test_missing_and_corrupt(tmp_path: Path) -> None:
 def test_no_temp_files_left(tmp_path: Path) -> None:
     _result().save(tmp_path / "run")
     assert sorted(p.name for p in (tmp_path / "run").iterdir()) == [ARRAYS_FILE, RESULT_FILE]
+
+
+def test_nan_metrics_are_standard_json(tmp_path: Path) -> None:
+    import json
+
+    r = _result()
+    r.metrics = {"roc_auc": float("nan"), "recall_at_100p": {"paper": np.float64("nan"), "strict": 0.5}}
+    r.save(tmp_path / "run")
+    data = json.loads((tmp_path / "run" / RESULT_FILE).read_text(), parse_constant=lambda c: pytest.fail(c))
+    assert data["metrics"] == {"roc_auc": None, "recall_at_100p": {"paper": None, "strict": 0.5}}

@@ -40,6 +40,10 @@ def load_runs(paths: list[str | Path]) -> list[Result]:
     return sorted(runs, key=lambda r: (r.info["descriptor"], r.info["protocol"], r.info.get("seed", 0)))
 
 
+def _f(x: object) -> float:
+    return np.nan if x is None else float(x)  # null in result.json is a NaN metric
+
+
 def long_table(runs: list[Result]):
     """One row per run: descriptor, protocol, seed, dataset and the scalar metrics."""
     import pandas as pd
@@ -51,12 +55,12 @@ def long_table(runs: list[Result]):
         rows.append({
             "descriptor": r.info["descriptor"], "protocol": r.info["protocol"], "seed": r.info.get("seed", 0),
             "dataset": r.info.get("dataset"), "matcher": r.info.get("matcher"),
-            "recall_paper": rec.get("paper", np.nan), "recall_strict": rec.get("strict", np.nan),
-            "roc_auc": m.get("roc_auc", np.nan), "max_f1": m.get("max_f1", np.nan),
-            "average_precision": m.get("average_precision", np.nan),
-            "descriptor_ms_per_frame": t.get("descriptor_ms_per_frame", np.nan),
-            "mapping_ms_per_frame": t.get("mapping_ms_per_frame", np.nan),
-            "matching_ms_total": t.get("matching_ms_total", np.nan),
+            "recall_paper": _f(rec.get("paper")), "recall_strict": _f(rec.get("strict")),
+            "roc_auc": _f(m.get("roc_auc")), "max_f1": _f(m.get("max_f1")),
+            "average_precision": _f(m.get("average_precision")),
+            "descriptor_ms_per_frame": _f(t.get("descriptor_ms_per_frame")),
+            "mapping_ms_per_frame": _f(t.get("mapping_ms_per_frame")),
+            "matching_ms_total": _f(t.get("matching_ms_total")),
         })
     return pd.DataFrame(rows)
 
