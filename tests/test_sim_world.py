@@ -40,8 +40,8 @@ def test_oracle_primitives() -> None:
     """The oracle itself on hand-made cases."""
     from lcdbench.sim.world import World
 
-    boxes = np.array([[10.0, 0.0, np.pi / 4, 1.0, 1.0, 0.0, 3.0, 0.3]])
-    cyl = np.array([[0.0, 10.0, 0.5, 0.0, 2.0, 0.3]])
+    boxes = np.array([[10.0, 0.0, np.pi / 4, 1.0, 1.0, 0.0, 3.0, 0.3, 0]])
+    cyl = np.array([[0.0, 10.0, 0.5, 0.0, 2.0, 0.3, 0]])
     w = World(boxes, cyl, np.array([0.0, 0.0, 0.0]), np.zeros((2, 2), np.float32), (0.0, 0.0), 1.0)
     o = np.array([0.0, 0.0, 1.0])
     dirs = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, -1.0], [0, 0, 1.0], [-1.0, 0, 0]])
@@ -78,9 +78,10 @@ def test_world_around_route_keeps_the_road_clear() -> None:
     tree = cKDTree(dense)
     d_box = tree.query(centres)[0]
     d_cyl = tree.query(world.cylinders[:, :2])[0] - world.cylinders[:, 2]
-    low = world.cylinders[:, 3] < scen.poses[0, 2, 3] + 1.0  # crowns above the car may overhang
+    thin = world.cylinders[:, 2] < 0.3  # trunks and poles stand on the sidewalk or beyond
     assert d_box.min() > 2.5  # parked cars keep clear of the lane
-    assert d_cyl[low].min() > 4.0
+    assert d_cyl[thin].min() > C.CITY.road_half_width_m - 0.6
+    assert d_cyl.min() > 3.5  # crowns may overhang the kerb a little
 
 
 def test_route_sequence_scans() -> None:

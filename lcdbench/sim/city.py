@@ -14,18 +14,18 @@ from scipy.ndimage import gaussian_filter
 
 from .config import CityConfig
 from .placer import CAR, FREE, SIDEWALK, SOLID, THIN, Part, Placer, StreetSide
-from .world import World
+from .world import MAT_FACADE, MAT_VEGETATION, World
 
 log = logging.getLogger(__name__)
 
 #: Reflectance ranges of the materials (KITTI-like values in 0..1).
 REFL = {
-    "facade": (0.12, 0.45), "roof": (0.08, 0.3), "glass": (0.02, 0.08), "wall": (0.2, 0.45),
-    "leaf": (0.2, 0.45), "trunk": (0.2, 0.35), "pole": (0.3, 0.5), "sign": (0.85, 0.99),
-    "car": (0.05, 0.55), "hedge": (0.15, 0.3), "sidewalk": (0.3, 0.36), "fence": (0.06, 0.2),
+    "facade": (0.2, 0.6), "roof": (0.1, 0.35), "glass": (0.02, 0.08), "wall": (0.25, 0.55),
+    "leaf": (0.3, 0.6), "trunk": (0.25, 0.45), "pole": (0.35, 0.6), "sign": (0.9, 1.0),
+    "car": (0.08, 0.7), "hedge": (0.25, 0.45), "sidewalk": (0.38, 0.45), "fence": (0.1, 0.3),
 }
 #: Ground reflectance: asphalt, centre line, sidewalk, verge; and the texture amplitude.
-GROUND_REFL = {"asphalt": 0.27, "marking": 0.6, "sidewalk": 0.33, "verge": 0.22, "texture": 0.05}
+GROUND_REFL = {"asphalt": 0.36, "marking": 0.75, "sidewalk": 0.42, "verge": 0.3, "texture": 0.06}
 #: Street-side characters and their probabilities.
 CHARACTERS = {"houses": 0.3, "apartments": 0.3, "commercial": 0.12, "park": 0.1, "wall": 0.08, "industrial": 0.1}
 CHUNK_M = (80.0, 200.0)
@@ -54,7 +54,7 @@ class _City:
         rc = self.u(1.5, 3.5) * scale
         ch = self.u(3.0, 7.0) * scale
         leaf = _r(self.rng, "leaf")
-        crown = dict(check=True, mark=False, allow=(FREE, SIDEWALK, THIN, CAR), dmin=self.hw - 2.0)
+        crown = dict(check=True, mark=False, allow=(FREE, SIDEWALK, THIN, CAR), dmin=self.hw - 1.0, mat=MAT_VEGETATION)
         parts = [
             Part("cyl", 0, 0, rt, rt, 0.0, th + 0.3 * ch, _r(self.rng, "trunk"), allow=(FREE, SIDEWALK)),
             Part("cyl", 0, 0, rc * 0.7, rc, th, th + 0.25 * ch, leaf, **crown),
@@ -65,7 +65,7 @@ class _City:
 
     def bush(self, side: StreetSide, s: float, v: float) -> bool:
         r = self.u(0.5, 1.3)
-        return self.p.place(side, s, v, [Part("cyl", 0, 0, r, r, 0.0, self.u(0.6, 1.6), _r(self.rng, "hedge"))],
+        return self.p.place(side, s, v, [Part("cyl", 0, 0, r, r, 0.0, self.u(0.6, 1.6), _r(self.rng, "hedge"), mat=MAT_VEGETATION)],
                             self.lot, THIN)
 
     def car(self, side: StreetSide, s: float, v: float, yaw: float = 0.0, dmin: float | None = None) -> bool:
@@ -113,21 +113,21 @@ class _City:
         if shape == "courtyard":
             t = min(self.u(7.0, 10.0), d / 3, w / 3)
             parts += [
-                Part("box", 0, -d / 2 + t / 2, w / 2, t / 2, 0.0, h, f),
-                Part("box", -w / 2 + t / 2, 0, t / 2, d / 2 - t, 0.0, h, f),
-                Part("box", w / 2 - t / 2, 0, t / 2, d / 2 - t, 0.0, h, f),
+                Part("box", 0, -d / 2 + t / 2, w / 2, t / 2, 0.0, h, f, mat=MAT_FACADE),
+                Part("box", -w / 2 + t / 2, 0, t / 2, d / 2 - t, 0.0, h, f, mat=MAT_FACADE),
+                Part("box", w / 2 - t / 2, 0, t / 2, d / 2 - t, 0.0, h, f, mat=MAT_FACADE),
             ]
             if self.rng.random() < 0.7:
-                parts.append(Part("box", 0, d / 2 - t / 2, w / 2, t / 2, 0.0, h, f))
+                parts.append(Part("box", 0, d / 2 - t / 2, w / 2, t / 2, 0.0, h, f, mat=MAT_FACADE))
         elif shape == "L":
             wing = self.u(0.3, 0.5) * w
             sgn = 1 if self.rng.random() < 0.5 else -1
             parts += [
-                Part("box", 0, -d / 4, w / 2, d / 4, 0.0, h, f),
-                Part("box", sgn * (w / 2 - wing / 2), d / 4, wing / 2, d / 4, 0.0, h * self.u(0.7, 1.0), f),
+                Part("box", 0, -d / 4, w / 2, d / 4, 0.0, h, f, mat=MAT_FACADE),
+                Part("box", sgn * (w / 2 - wing / 2), d / 4, wing / 2, d / 4, 0.0, h * self.u(0.7, 1.0), f, mat=MAT_FACADE),
             ]
         else:
-            parts.append(Part("box", 0, 0, w / 2, d / 2, 0.0, h, f))
+            parts.append(Part("box", 0, 0, w / 2, d / 2, 0.0, h, f, mat=MAT_FACADE if h > 2.8 else 0))
         if shape == "house":  # stepped gable roof along the street
             parts += [
                 Part("box", 0, 0, w / 2 - 0.2, d * 0.36, h, h + 1.0, roof, check=False, mark=False),
@@ -139,14 +139,15 @@ class _City:
         return self.p.place(side, s, v, parts, self.lot + 0.2, SOLID)
 
     def wall(self, side: StreetSide, s: float, v: float, length: float, height: float, thick: float, mat: str) -> bool:
-        return self.p.place(side, s, v, [Part("box", 0, 0, length / 2, thick / 2, 0.0, height, _r(self.rng, mat))],
+        kind = MAT_VEGETATION if mat == "hedge" else 0
+        return self.p.place(side, s, v, [Part("box", 0, 0, length / 2, thick / 2, 0.0, height, _r(self.rng, mat), mat=kind)],
                             self.lot - 0.3, SOLID)
 
     # -- street-side characters -----------------------------------------------------------
     def houses(self, side: StreetSide, s0: float, s1: float) -> None:
         s = s0 + self.u(0, 3)
         while s < s1:
-            w, d, setback = self.u(8, 13), self.u(8, 12), self.u(3, 8)
+            w, d, setback = self.u(8, 13), self.u(8, 12), self.u(2, 6)
             gap = self.u(3, 8)
             if not self.building(side, s + w / 2, setback, w, d, self.u(3.0, 5.5), "house"):
                 s += 2.0
@@ -156,7 +157,7 @@ class _City:
                 self.wall(side, s + w / 2 + gap / 2, self.lot + 0.5, w + gap - 0.2, self.u(0.8, 1.4), 0.08, "fence")
             elif front < 0.6:
                 self.wall(side, s + w / 2 + gap / 2, self.lot + 0.8, w + gap - 0.2, self.u(1.0, 1.7), 0.8, "hedge")
-            if setback > 4.5 and self.rng.random() < 0.5:
+            if setback > 3.5 and self.rng.random() < 0.6:
                 self.tree(side, s + self.u(0, w), self.lot + setback / 2 + 0.5, self.lot + 0.5, scale=self.u(0.6, 1.0))
             if self.rng.random() < 0.3:
                 self.bush(side, s + w + gap / 2, self.lot + self.u(2, 6))
@@ -173,7 +174,7 @@ class _City:
                 w, d, shape = self.u(24, 40), self.u(22, 34), "courtyard"
             else:
                 w, d, shape = self.u(14, 36), self.u(10, 16), "L" if self.rng.random() < 0.2 else "block"
-            setback = self.u(0.5, 4)
+            setback = self.u(0.0, 2.5)
             h = base_h * self.u(0.7, 1.3)
             if not self.building(side, s + w / 2, setback, w, d, h, shape):
                 s += 2.0
@@ -186,7 +187,7 @@ class _City:
     def commercial(self, side: StreetSide, s0: float, s1: float) -> None:
         s = s0 + self.u(0, 4)
         while s < s1:
-            w, d, setback = self.u(20, 45), self.u(15, 30), self.u(9, 20)
+            w, d, setback = self.u(20, 45), self.u(15, 30), self.u(8, 16)
             if not self.building(side, s + w / 2, setback, w, d, self.u(4, 8)):
                 s += 3.0
                 continue
@@ -252,7 +253,7 @@ class _City:
             s += ln
 
     def furniture(self, side: StreetSide, s0: float, s1: float, lamps: bool) -> None:
-        if self.rng.random() < 0.45:  # a row of street trees
+        if self.rng.random() < 0.6:  # a row of street trees
             s = s0 + self.u(2, 6)
             while s < s1:
                 self.tree(side, s, self.hw + 1.0, self.hw + 0.5)
@@ -264,9 +265,9 @@ class _City:
                 s += self.u(25, 40)
         if self.rng.random() < 0.3:
             self.sign(side, s0 + self.u(0, 3))
-        if self.rng.random() < 0.55:  # parked cars along the kerb
+        if self.rng.random() < 0.7:  # parked cars along the kerb
             s = s0 + self.u(3, 6)
-            dense = self.u(0.5, 0.9)
+            dense = self.u(0.6, 0.95)
             while s < s1 - 3:
                 slot = self.u(5.5, 7.0)
                 if self.rng.random() < dense:

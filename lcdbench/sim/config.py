@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 #: Bumped whenever a change alters simulated scans or poses (part of every sim identity()).
-SIM_VERSION = "sim-3"
+SIM_VERSION = "sim-4"
 
 #: Root of every random stream of the simulator (world, route, speed, per-frame noise).
 SEED_ROOT = 20180611
@@ -58,8 +58,15 @@ class SensorConfig:
     mount_height_m: float = 1.73
     range_noise_m: float = 0.02
     dropout: float = 0.01  # probability that any return is lost
-    snr_gain: float = 30.0  # return probability = 1 - exp(-gain * refl * cos(inc) * (50 m / r)^2)
+    snr_gain: float = 15.0  # return probability = 1 - exp(-gain * refl * cos(inc) * (50 m / r)^2)
+    soft_range_m: float = 80.0  # and times 1 / (1 + (r / soft_range_m)^8): KITTI has ~nothing past 80 m
     intensity_noise: float = 0.08  # multiplicative, standard deviation
+    intensity_offset: float = 0.02  # subtracted before clipping: dark, far targets read 0
+    vegetation_keep: float = 0.55  # crowns and hedges are porous: fewer returns ...
+    vegetation_depth_m: float = 0.4  # ... scattered this deep into the foliage
+    glass_keep: float = 0.2  # facade windows (bands per floor and bay) return rarely
+    floor_m: float = 3.0
+    bay_m: float = 2.6
 
     def elevations_deg(self) -> np.ndarray:
         """The 64 beam elevations, top to bottom (degrees)."""
@@ -80,9 +87,10 @@ class CityConfig:
     block_m: tuple[float, float] = (40.0, 95.0)  # spacing between parallel streets
     node_jitter_m: float = 5.0
     road_half_width_m: float = 5.5
-    sidewalk_m: float = 2.5
+    sidewalk_m: float = 2.0
     lane_offset_m: float = 1.8  # the ego car drives this far right of the centre line
     max_slope: float = 0.01  # ground gradient
+    body_tilt_rad: float = 0.005  # amplitude of the car's slow roll and pitch
     turn_radius_m: float = 9.0
     speed_mps: tuple[float, float] = (5.0, 12.0)
     raster_m: float = 0.5

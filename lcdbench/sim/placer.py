@@ -9,7 +9,7 @@ import numpy as np
 from scipy.ndimage import distance_transform_edt
 
 from .trajectory import arclength, densify, headings, resample
-from .world import World
+from .world import MAT_SOLID, World
 
 FREE, SOLID, CAR, THIN, SIDEWALK = 0, 1, 2, 3, 4
 
@@ -37,6 +37,7 @@ class Part:
     mark: bool = True
     allow: tuple[int, ...] | None = None
     dmin: float | None = None
+    mat: int = MAT_SOLID
 
 
 class StreetSide:
@@ -127,7 +128,8 @@ class Placer:
         gx, gy, c = self.plane
         return float(gx * x + gy * y + c)
 
-    def add_box(self, cx: float, cy: float, yaw: float, hx: float, hy: float, h0: float, h1: float, refl: float) -> None:
+    def add_box(self, cx: float, cy: float, yaw: float, hx: float, hy: float, h0: float, h1: float, refl: float,
+                mat: int = MAT_SOLID) -> None:
         """A box from h0 to h1 above the ground at its centre; h0 <= 0 sinks it below its lowest corner."""
         gz = self.ground_z(cx, cy)
         if h0 <= 0:
@@ -136,13 +138,13 @@ class Placer:
             z0 = gz - dz - 0.3
         else:
             z0 = gz + h0
-        self.boxes.append((cx, cy, yaw, hx, hy, z0, gz + h1, refl))
+        self.boxes.append((cx, cy, yaw, hx, hy, z0, gz + h1, refl, mat))
 
-    def add_cyl(self, cx: float, cy: float, r: float, h0: float, h1: float, refl: float) -> None:
+    def add_cyl(self, cx: float, cy: float, r: float, h0: float, h1: float, refl: float, mat: int = MAT_SOLID) -> None:
         """A vertical cylinder from h0 to h1 above the ground at its axis."""
         gz = self.ground_z(cx, cy)
         z0 = gz - abs(self.plane[0]) * r - abs(self.plane[1]) * r - 0.3 if h0 <= 0 else gz + h0
-        self.cyls.append((cx, cy, r, z0, gz + h1, refl))
+        self.cyls.append((cx, cy, r, z0, gz + h1, refl, mat))
 
     def place(self, side: StreetSide, s: float, v0: float, parts: list[Part], dmin: float, code: int,
               allow: tuple[int, ...] = (FREE,), yaw_jitter: float = 0.0) -> bool:
@@ -173,16 +175,16 @@ class Placer:
             if part.mark:
                 self.mark(mark, code)
             if part.kind == "box":
-                self.add_box(c[0], c[1], yaw, part.hu, part.hv, part.h0, part.h1, part.refl)
+                self.add_box(c[0], c[1], yaw, part.hu, part.hv, part.h0, part.h1, part.refl, part.mat)
             else:
-                self.add_cyl(c[0], c[1], part.hu, part.h0, part.h1, part.refl)
+                self.add_cyl(c[0], c[1], part.hu, part.h0, part.h1, part.refl, part.mat)
         return True
 
     def world(self, ground_refl: np.ndarray) -> World:
         """The finished world with the given ground reflectance raster (same shape as dist)."""
         return World(
-            boxes=np.array(self.boxes, dtype=np.float64).reshape(-1, 8),
-            cylinders=np.array(self.cyls, dtype=np.float64).reshape(-1, 6),
+            boxes=np.array(self.boxes, dtype=np.float64).reshape(-1, 9),
+            cylinders=np.array(self.cyls, dtype=np.float64).reshape(-1, 7),
             plane=self.plane.copy(),
             refl_map=ground_refl.astype(np.float32),
             refl_origin=(float(self.origin[0]), float(self.origin[1])),

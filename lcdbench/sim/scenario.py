@@ -53,7 +53,7 @@ def procedural(seq: str, frames: int | None = None, spec: C.SeqSpec | None = Non
     """Sequence `seq` of the procedural city: the first `frames` frames of its full route
     (spec: its length and revisit style; default: the SEQUENCES table)."""
     from .roads import make_grid, plan_route
-    from .trajectory import drive, ego_path, poses_on_plane
+    from .trajectory import body_motion, drive, ego_path, poses_on_plane
 
     spec = spec or C.SEQUENCES[seq]
     n = spec.frames if frames is None else min(int(frames), spec.frames)
@@ -66,7 +66,8 @@ def procedural(seq: str, frames: int | None = None, spec: C.SeqSpec | None = Non
     nodes = plan_route(grid, route_rng, spec.revisit, expected_m)
     path = ego_path(np.array([grid.pos(v) for v in nodes]), conf, route_rng)
     xy, yaw = drive(path, spec.frames, conf, C.rng(C.STREAM_SPEED, k))
-    poses = poses_on_plane(xy[:n], yaw[:n], plane, sensor.mount_height_m)
+    poses = poses_on_plane(xy, yaw, plane, sensor.mount_height_m)
+    poses = body_motion(poses, C.rng(C.STREAM_SPEED, k, 1), conf.body_tilt_rad)[:n]
     streets = grid.streets()
 
     build = partial(_build, streets, plane, conf, k, True)
@@ -82,14 +83,13 @@ def along_route(route_poses: np.ndarray, seq: str = "00", frames: int | None = N
     """A sequence driving along given sensor-to-world poses (z up): a world is built around the
     route with nothing on the road. The poses keep their x, y and heading; height and tilt
     follow a ground plane fitted under the route."""
-    from .trajectory import densify, fit_ground, poses_on_plane
+    from .trajectory import body_motion, densify, fit_ground, poses_on_plane
 
     route_poses = np.asarray(route_poses, dtype=np.float64)
     n = len(route_poses) if frames is None else min(int(frames), len(route_poses))
     plane = fit_ground(route_poses, sensor.mount_height_m, 3 * conf.max_slope)
     xy = route_poses[:, :2, 3]
     yaw = np.arctan2(route_poses[:, 1, 0], route_poses[:, 0, 0])
-    poses = poses_on_plane(xy[:n], yaw[:n], plane, sensor.mount_height_m)
     # The street is the whole route (the world must not depend on `frames`); drop standstills.
     keep = [0]
     for i in range(1, len(xy)):
@@ -98,6 +98,8 @@ def along_route(route_poses: np.ndarray, seq: str = "00", frames: int | None = N
     street = densify(xy[keep], 1.0) if len(keep) > 1 else np.stack([xy[0], xy[0] + [1.0, 0.0]])
     digest = hashlib.sha256(np.ascontiguousarray(route_poses).tobytes()).hexdigest()[:16]
     k = int(digest[:8], 16)
+    poses = poses_on_plane(xy, yaw, plane, sensor.mount_height_m)
+    poses = body_motion(poses, C.rng(C.STREAM_SPEED, k, 1), conf.body_tilt_rad)[:n]
 
     build = partial(_build, [street], plane, conf, k, False)
     if times is None:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .config import SensorConfig
-from .world import World, box_corners
+from .world import MAT_FACADE, MAT_VEGETATION, World, box_corners
 
 #: Triangles of a box over its corners (bottom 0-3, top 4-7, counter-clockwise).
 _BOX_TRIS = np.array(
@@ -44,33 +44,39 @@ def _cylinder_mesh(cyl: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     return verts, tris
 
 
-def world_mesh(world: World) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """All boxes and cylinders as one triangle mesh: vertices (V, 3), triangles (T, 3) and the
-    reflectance of each triangle (T,)."""
-    verts, tris, refl = [], [], []
+def world_mesh(world: World) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """All boxes and cylinders as one triangle mesh: vertices (V, 3), triangles (T, 3) and per
+    triangle: reflectance "refl" (T,), material "mat" (T,) and the facade direction "axis" (T, 2)
+    (cos, sin of the box's yaw; zero for cylinders)."""
+    verts, tris, refl, mat, axis = [], [], [], [], []
     offset = 0
 
-    def add(v: np.ndarray, t: np.ndarray, r: np.ndarray) -> None:
+    def add(v: np.ndarray, t: np.ndarray, prim: np.ndarray, yaw: np.ndarray | None) -> None:
         nonlocal offset
         m, nv = v.shape[0], v.shape[1]
         verts.append(v.reshape(-1, 3))
         tris.append((t[None, :, :] + (offset + nv * np.arange(m))[:, None, None]).reshape(-1, 3))
-        refl.append(np.repeat(r, len(t)))
+        refl.append(np.repeat(prim[:, -2], len(t)))
+        mat.append(np.repeat(prim[:, -1], len(t)))
+        ax = np.zeros((m, 2)) if yaw is None else np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
+        axis.append(np.repeat(ax, len(t), axis=0))
         offset += m * nv
 
     if len(world.boxes):
-        add(box_corners(world.boxes), _BOX_TRIS, world.boxes[:, 7])
+        add(box_corners(world.boxes), _BOX_TRIS, world.boxes, world.boxes[:, 2])
     cyl = world.cylinders
     if len(cyl):
         sides = np.array([cylinder_sides(r) for r in cyl[:, 2]])
         for n in np.unique(sides):
             sel = cyl[sides == n]
             v, t = _cylinder_mesh(sel, int(n))
-            add(v, t, sel[:, 5])
+            add(v, t, sel, None)
     if not verts:
-        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint32), np.zeros(0, np.float32)
-    return (np.concatenate(verts).astype(np.float32), np.concatenate(tris).astype(np.uint32),
-            np.concatenate(refl).astype(np.float32))
+        return (np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint32),
+                {"refl": np.zeros(0, np.float32), "mat": np.zeros(0, np.uint8), "axis": np.zeros((0, 2), np.float32)})
+    attrs = {"refl": np.concatenate(refl).astype(np.float32), "mat": np.concatenate(mat).astype(np.uint8),
+             "axis": np.concatenate(axis).astype(np.float32)}
+    return np.concatenate(verts).astype(np.float32), np.concatenate(tris).astype(np.uint32), attrs
 
 
 def ground_mesh(world: World) -> tuple[np.ndarray, np.ndarray]:
@@ -100,14 +106,17 @@ class LidarSim:
         self._o3c = o3d.core
         self.world, self.sensor = world, sensor
         self.scene = o3d.t.geometry.RaycastingScene()
-        v, t, self.tri_refl = world_mesh(world)
+        v, t, attrs = world_mesh(world)
         self.objects_id = self.scene.add_triangles(o3d.core.Tensor(v), o3d.core.Tensor(t)) if len(t) else -1
         gv, gt = ground_mesh(world)
         self.ground_id = self.scene.add_triangles(o3d.core.Tensor(gv), o3d.core.Tensor(gt))
+        self.n_triangles = len(t)
         self.dirs = beam_directions(sensor)
         self._rays = np.empty((len(self.dirs), 6), dtype=np.float32)
-        # Reflectance by primitive id; the last entry serves rays that hit nothing.
-        self.tri_refl_ext = np.concatenate([self.tri_refl, np.zeros(1, np.float32)])
+        # Attributes by primitive id; the last entry serves rays that hit nothing (or the ground).
+        self.tri_refl = np.concatenate([attrs["refl"], np.zeros(1, np.float32)])
+        self.tri_mat = np.concatenate([attrs["mat"], np.zeros(1, np.uint8)])
+        self.tri_axis = np.concatenate([attrs["axis"], np.zeros((1, 2), np.float32)])
         self._refl_o = np.array(world.refl_origin, dtype=np.float32)
         self._refl_inv = np.float32(1.0 / world.refl_res)
 
@@ -130,29 +139,48 @@ class LidarSim:
         """One scan (N, 4) float32 x, y, z, intensity in the sensor frame, with range noise,
         dropout and intensity drawn from rng (a fixed number of draws per scan)."""
         sen = self.sensor
+        f32 = np.float32
         out = self.cast(pose)
         n = len(self.dirs)
         t = out["t_hit"]
         valid = (t <= sen.max_range_m) & (t >= sen.min_range_m)
-        t = np.where(valid, t, np.float32(1.0))
+        t = np.where(valid, t, f32(1.0))
         d_world = self._rays[:, 3:]
         cos = np.abs(np.einsum("ij,ij->i", out["primitive_normals"], d_world))
-        on_ground = out["geometry_ids"] == self.ground_id
-        refl = self.tri_refl_ext[np.minimum(out["primitive_ids"], len(self.tri_refl_ext) - 1)]
-        g = np.flatnonzero(on_ground & valid)
+        prim = np.where(out["geometry_ids"] == self.objects_id, out["primitive_ids"], len(self.tri_refl) - 1)
+        prim = np.minimum(prim, len(self.tri_refl) - 1)
+        refl = self.tri_refl[prim]
+        mat = self.tri_mat[prim]
         o = pose[:3, 3].astype(np.float32)
-        gx = o[0] + d_world[g, 0] * t[g]
-        gy = o[1] + d_world[g, 1] * t[g]
-        refl[g] = self._ground_refl(gx, gy)
-        r = t + rng.standard_normal(n, dtype=np.float32) * np.float32(sen.range_noise_m)
-        snr = refl * cos * (np.float32(50.0) / r) ** 2
-        p_keep = np.float32(1.0 - sen.dropout) * (np.float32(1.0) - np.exp(np.float32(-sen.snr_gain) * snr))
+        g = np.flatnonzero((out["geometry_ids"] == self.ground_id) & valid)
+        refl[g] = self._ground_refl(o[0] + d_world[g, 0] * t[g], o[1] + d_world[g, 1] * t[g])
+        noise = rng.standard_normal(n, dtype=np.float32)
+        r = t + noise * f32(sen.range_noise_m)
+        snr = refl * cos * (f32(50.0) / r) ** 2
+        p_keep = f32(1.0 - sen.dropout) * (f32(1.0) - np.exp(f32(-sen.snr_gain) * snr))
+        p_keep /= f32(1.0) + (r * f32(1.0 / sen.soft_range_m)) ** 8
+        veg = np.flatnonzero(mat == MAT_VEGETATION)
+        r[veg] += np.abs(noise[veg]) * f32(sen.vegetation_depth_m)
+        p_keep[veg] *= f32(sen.vegetation_keep)
+        fac = np.flatnonzero((mat == MAT_FACADE) & valid)
+        if len(fac):
+            hx = o[0] + d_world[fac, 0] * t[fac]
+            hy = o[1] + d_world[fac, 1] * t[fac]
+            hz = o[2] + d_world[fac, 2] * t[fac] - self.world.ground_z(hx, hy).astype(np.float32)
+            ax = self.tri_axis[prim[fac]]
+            u = hx * ax[:, 0] + hy * ax[:, 1]
+            fz = np.mod(hz * f32(1.0 / sen.floor_m), f32(1.0))
+            fu = np.mod(u * f32(1.0 / sen.bay_m), f32(1.0))
+            glass = (fz > 0.35) & (fz < 0.85) & (fu > 0.2) & (fu < 0.8) & (hz > 1.0)
+            p_keep[fac[glass]] *= f32(sen.glass_keep)
+            refl[fac[glass]] *= f32(0.3)
         keep = valid & (rng.random(n, dtype=np.float32) < p_keep)
-        inten = refl * (np.float32(0.75) + np.float32(0.25) * cos) / (np.float32(1.0) + (r * np.float32(1 / 45.0)) ** 3)
-        inten *= np.float32(1.0) + rng.standard_normal(n, dtype=np.float32) * np.float32(sen.intensity_noise)
+        inten = refl * (f32(0.75) + f32(0.25) * cos) / (f32(1.0) + (r * f32(1 / 45.0)) ** 3)
+        inten *= f32(1.0) + rng.standard_normal(n, dtype=np.float32) * f32(sen.intensity_noise)
+        inten -= f32(sen.intensity_offset)
         pts = np.empty((n, 4), dtype=np.float32)
         np.multiply(self.dirs, r[:, None], out=pts[:, :3])
-        pts[:, 3] = np.round(np.clip(inten, 0.0, 0.99) * np.float32(100)) / np.float32(100)
+        pts[:, 3] = np.round(np.clip(inten, 0.0, 0.99) * f32(100)) / f32(100)
         return pts[keep]
 
     def _ground_refl(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:

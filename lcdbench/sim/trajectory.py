@@ -122,3 +122,19 @@ def fit_ground(poses: np.ndarray, height_m: float, max_slope: float) -> np.ndarr
         g[:2] *= max_slope / slope
         g[2] = float(np.mean(z - a[:, :2] @ g[:2]))
     return g
+
+
+def body_motion(poses: np.ndarray, rng: np.random.Generator, amplitude_rad: float) -> np.ndarray:
+    """The poses with a slow random roll and pitch of about `amplitude_rad` (suspension and
+    road unevenness), positions unchanged."""
+    t = np.arange(len(poses)) / RATE_HZ
+    roll = _smooth_noise(rng, t, (1.0, 5.0)) * amplitude_rad
+    pitch = _smooth_noise(rng, t, (1.0, 5.0)) * amplitude_rad
+    cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
+    rx = np.zeros((len(t), 3, 3))
+    rx[:, 0, 0], rx[:, 1, 1], rx[:, 1, 2], rx[:, 2, 1], rx[:, 2, 2] = 1, cr, -sr, sr, cr
+    ry = np.zeros((len(t), 3, 3))
+    ry[:, 1, 1], ry[:, 0, 0], ry[:, 0, 2], ry[:, 2, 0], ry[:, 2, 2] = 1, cp, sp, -sp, cp
+    out = poses.copy()
+    out[:, :3, :3] = poses[:, :3, :3] @ rx @ ry
+    return out

@@ -3,8 +3,9 @@
 Every solid is one of two analytic primitives so that an independent numpy caster (oracle.py)
 can check the triangle-mesh ray caster (sensor.py):
 
-- box: centre (cx, cy), yaw about z, half extents (hx along yaw, hy across), z0..z1, reflectance;
-- cylinder: axis (cx, cy), radius r, z0..z1, reflectance;
+- box: centre (cx, cy), yaw about z, half extents (hx along yaw, hy across), z0..z1, reflectance,
+  material;
+- cylinder: axis (cx, cy), radius r, z0..z1, reflectance, material;
 - ground: the plane z = gx x + gy y + c, with a reflectance raster (asphalt, sidewalk, verge).
 """
 
@@ -15,13 +16,18 @@ from dataclasses import dataclass
 import numpy as np
 
 #: Column layout of World.boxes and World.cylinders.
-BOX_COLS = ("cx", "cy", "yaw", "hx", "hy", "z0", "z1", "refl")
-CYL_COLS = ("cx", "cy", "r", "z0", "z1", "refl")
+BOX_COLS = ("cx", "cy", "yaw", "hx", "hy", "z0", "z1", "refl", "mat")
+CYL_COLS = ("cx", "cy", "r", "z0", "z1", "refl", "mat")
+
+#: Materials (how the sensor model treats returns; geometry is the same for all):
+#: solid, vegetation (porous: fewer returns, scattered in depth), facade (windows: glass bands
+#: that return little).
+MAT_SOLID, MAT_VEGETATION, MAT_FACADE = 0, 1, 2
 
 
 @dataclass(frozen=True)
 class World:
-    """Boxes (nb, 8), cylinders (nc, 6), the ground plane (gx, gy, c) and its reflectance raster."""
+    """Boxes (nb, 9), cylinders (nc, 7), the ground plane (gx, gy, c) and its reflectance raster."""
 
     boxes: np.ndarray
     cylinders: np.ndarray
