@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 #: Bumped whenever a change alters simulated scans or poses (part of every sim identity()).
-SIM_VERSION = "sim-4"
+SIM_VERSION = "sim-5"
 
 #: Root of every random stream of the simulator (world, route, speed, per-frame noise).
 SEED_ROOT = 20180611
@@ -68,11 +68,14 @@ class SensorConfig:
     floor_m: float = 3.0
     bay_m: float = 2.6
 
+    beam_jitter_deg: float = 0.06  # fixed per-beam calibration error (KITTI's rings are uneven)
+
     def elevations_deg(self) -> np.ndarray:
-        """The 64 beam elevations, top to bottom (degrees)."""
+        """The 64 beam elevations, top to bottom (degrees), with a fixed per-beam jitter."""
         up = np.linspace(*self.upper_deg, self.beams_per_block)
         lo = np.linspace(*self.lower_deg, self.beams_per_block)
-        return np.concatenate([up, lo])
+        jitter = np.random.default_rng([SEED_ROOT, 64]).uniform(-1, 1, 2 * self.beams_per_block)
+        return np.concatenate([up, lo]) + self.beam_jitter_deg * jitter
 
     def as_dict(self) -> dict:
         """Parameters as a JSON-able dict (for identity hashes)."""
@@ -89,7 +92,7 @@ class CityConfig:
     road_half_width_m: float = 5.5
     sidewalk_m: float = 2.0
     lane_offset_m: float = 1.8  # the ego car drives this far right of the centre line
-    max_slope: float = 0.01  # ground gradient
+    max_slope: float = 0.015  # ground gradient
     body_tilt_rad: float = 0.005  # amplitude of the car's slow roll and pitch
     turn_radius_m: float = 9.0
     speed_mps: tuple[float, float] = (5.0, 12.0)

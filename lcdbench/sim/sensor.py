@@ -113,6 +113,8 @@ class LidarSim:
         self.n_triangles = len(t)
         self.dirs = beam_directions(sensor)
         self._rays = np.empty((len(self.dirs), 6), dtype=np.float32)
+        self._dirs4 = np.zeros((len(self.dirs), 4), dtype=np.float32)
+        self._dirs4[:, :3] = self.dirs
         # Attributes by primitive id; the last entry serves rays that hit nothing (or the ground).
         self.tri_refl = np.concatenate([attrs["refl"], np.zeros(1, np.float32)])
         self.tri_mat = np.concatenate([attrs["mat"], np.zeros(1, np.uint8)])
@@ -155,10 +157,15 @@ class LidarSim:
         g = np.flatnonzero((out["geometry_ids"] == self.ground_id) & valid)
         refl[g] = self._ground_refl(o[0] + d_world[g, 0] * t[g], o[1] + d_world[g, 1] * t[g])
         noise = rng.standard_normal(n, dtype=np.float32)
+        uni = rng.random(2 * n, dtype=np.float32)  # dropout draws, then intensity noise draws
         r = t + noise * f32(sen.range_noise_m)
-        snr = refl * cos * (f32(50.0) / r) ** 2
+        inv = f32(50.0) / r
+        snr = refl * cos * inv * inv
         p_keep = f32(1.0 - sen.dropout) * (f32(1.0) - np.exp(f32(-sen.snr_gain) * snr))
-        p_keep /= f32(1.0) + (r * f32(1.0 / sen.soft_range_m)) ** 8
+        x = r * f32(1.0 / sen.soft_range_m)
+        x *= x
+        x *= x
+        p_keep /= f32(1.0) + x * x
         veg = np.flatnonzero(mat == MAT_VEGETATION)
         r[veg] += np.abs(noise[veg]) * f32(sen.vegetation_depth_m)
         p_keep[veg] *= f32(sen.vegetation_keep)
@@ -168,19 +175,24 @@ class LidarSim:
             hy = o[1] + d_world[fac, 1] * t[fac]
             hz = o[2] + d_world[fac, 2] * t[fac] - self.world.ground_z(hx, hy).astype(np.float32)
             ax = self.tri_axis[prim[fac]]
-            u = hx * ax[:, 0] + hy * ax[:, 1]
+            along = hx * ax[:, 0] + hy * ax[:, 1]
             fz = np.mod(hz * f32(1.0 / sen.floor_m), f32(1.0))
-            fu = np.mod(u * f32(1.0 / sen.bay_m), f32(1.0))
+            fu = np.mod(along * f32(1.0 / sen.bay_m), f32(1.0))
             glass = (fz > 0.35) & (fz < 0.85) & (fu > 0.2) & (fu < 0.8) & (hz > 1.0)
             p_keep[fac[glass]] *= f32(sen.glass_keep)
             refl[fac[glass]] *= f32(0.3)
-        keep = valid & (rng.random(n, dtype=np.float32) < p_keep)
-        inten = refl * (f32(0.75) + f32(0.25) * cos) / (f32(1.0) + (r * f32(1 / 45.0)) ** 3)
-        inten *= f32(1.0) + rng.standard_normal(n, dtype=np.float32) * f32(sen.intensity_noise)
+        keep = valid & (uni[:n] < p_keep)
+        x = r * f32(1 / 45.0)
+        inten = refl * (f32(0.75) + f32(0.25) * cos) / (f32(1.0) + x * x * x)
+        # Uniform noise of the configured standard deviation (sqrt(12) * sd wide).
+        inten *= f32(1.0) + (uni[n:] - f32(0.5)) * f32(sen.intensity_noise * 12**0.5)
         inten -= f32(sen.intensity_offset)
-        pts = np.empty((n, 4), dtype=np.float32)
-        np.multiply(self.dirs, r[:, None], out=pts[:, :3])
-        pts[:, 3] = np.round(np.clip(inten, 0.0, 0.99) * f32(100)) / f32(100)
+        pts = self._dirs4 * r[:, None]
+        q = np.clip(inten, 0.0, 0.99)
+        q *= f32(100)
+        np.rint(q, out=q)
+        q /= f32(100)  # KITTI stores reflectance in steps of 0.01
+        pts[:, 3] = q
         return pts[keep]
 
     def _ground_refl(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
