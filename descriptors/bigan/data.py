@@ -83,7 +83,7 @@ def load_training_set(
         raise ConfigError(f"sequences {bad} are test sequences and are never used for training")
     spec = spec or MapSpec()
     ds = create_dataset(dataset_spec)
-    tops, voxs, counts = [], [], {}
+    tops, voxs, counts, idents = [], [], {}, {}
     for sid in sequences:
         seq = ds.open(sid)
         true = pose_xy_yaw(seq.poses)
@@ -96,6 +96,7 @@ def load_training_set(
             tops.append(maps[key].top_view)
             voxs.append(maps[key].voxels)
         counts[sid] = int(true.shape[0])
+        idents[sid] = seq.identity()
         log.info("training maps of %s: %d viewpoints x %d", sid, true.shape[0], len(vps))
     top = np.concatenate(tops)
     vox = np.concatenate(voxs)
@@ -109,6 +110,7 @@ def load_training_set(
         "dataset": ds.spec(),
         "sequences": list(sequences),
         "frames_per_sequence": counts,
+        "sequence_identities": idents,
         "augmentation": (
             {"copies": AUG_COPIES, "translation_m": AUG_TRANSLATION_M, "heading_rad": AUG_HEADING_RAD,
              "noise": "uniform",
