@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import click
 
 from .. import defaults
@@ -14,17 +16,23 @@ from ._common import dataset_option
 @click.option("--protocols", default="paper", show_default=True, help="'paper' (the six), 'all' (every protocol file) or comma-separated names.")
 @dataset_option
 @click.option("--seeds", type=int, default=1, show_default=True, help="Noise seeds per cell (the protocol's seed, +1, ...).")
-@click.option("--jobs", "-j", type=int, default=1, show_default=True, help="Parallel local worker processes.")
+@click.option("--jobs", "-j", type=int, default=1, show_default=True, help="Parallel local worker processes (also the LocalCluster size with --executor dask).")
+@click.option("--executor", type=click.Choice(["local", "dask"]), default=None,
+              help="Where cells run: local processes, or a dask.distributed cluster (needs the dask extra). "
+                   "Default: local, or dask when --scheduler is given.")
+@click.option("--scheduler", metavar="ADDRESS", default=None,
+              help="Address of a running dask scheduler (tcp://host:port); without it --executor dask starts a LocalCluster.")
 @click.option("--matcher", "-m", default=defaults.MATCHER, show_default=True, help="Matcher plugin name.")
 @click.option("--sequence", "-s", "sequences", multiple=True, help="Sequence id (repeatable); default: each protocol's test sequences.")
 @click.option("--frames", "-n", type=int, default=None, help="Use only the first N frames of each sequence (quick grids).")
 @click.option("--out", "-o", type=click.Path(file_okay=False), default=defaults.RESULTS_DIR, show_default=True, help="Results folder.")
-def command(descriptors: str, protocols: str, dataset: str, seeds: int, jobs: int, matcher: str,
-            sequences: tuple[str, ...], frames: int | None, out: str) -> None:
+def command(descriptors: str, protocols: str, dataset: str, seeds: int, jobs: int, executor: str | None,
+            scheduler: str | None, matcher: str, sequences: tuple[str, ...], frames: int | None, out: str) -> None:
     """Run the descriptor x protocol x seed grid, one run folder per cell.
 
     Killing it and running the same command again computes only the unfinished cells. Maps are
-    computed once per sequence for every protocol and shared through the cache.
+    computed once per sequence for every protocol and shared through the cache. With
+    --executor dask, --out and the cache (LCDBENCH_CACHE) must be on a path every worker sees.
     """
     from ..bench import expand_descriptors, grid, run_grid
     from ..executors import local_executor
@@ -33,9 +41,21 @@ def command(descriptors: str, protocols: str, dataset: str, seeds: int, jobs: in
 
     if jobs < 1:
         raise LcdError(f"--jobs must be >= 1, got {jobs}")
+    executor = executor or ("dask" if scheduler else "local")
+    if scheduler and executor != "dask":
+        raise LcdError("--scheduler needs --executor dask")
+    if executor == "dask":
+        out = os.path.abspath(out)  # workers may run elsewhere, in another folder
     cells = grid(expand_descriptors(descriptors), expand_protocols(protocols), seeds, out,
                  dataset=dataset, matcher=matcher, sequences=tuple(sequences), frames=frames, command=INVOCATION)
-    with local_executor(jobs) as ex:
+    if executor == "dask":
+        from ..executors_dask import DaskExecutor
+
+        ex = DaskExecutor(scheduler, jobs)
+        click.echo(ex.dashboard_note, err=True)
+    else:
+        ex = local_executor(jobs)
+    with ex:
         outcome = run_grid(cells, ex)
     click.echo(f"{len(cells)} cells: {len(outcome.finished_before)} finished before, "
                f"{len(outcome.ran)} run now, {len(outcome.failed)} failed; results in {out}")
