@@ -1,7 +1,7 @@
 """Peer descriptors (Scan Context, M2DP): inference ms/frame and the Scan Context distance matrix.
 
 Inference runs on map-like frames (the `points` input: centres of 0.5 m occupied cells within
-30 m, about 16k per frame) and, where ../shared/kitti is present, on raw HDL-64E scans
+30 m, about 10k per frame like the simulator's local maps) and, where ../shared/kitti is present, on raw HDL-64E scans
 (~122k points). ms/frame = benchmark mean / frames, in extra_info.
 """
 
@@ -33,9 +33,9 @@ def _map_frame(seed: int, res: float = 0.5, radius: float = 30.0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     g = np.arange(-radius, radius, res) + res / 2
     gx, gy = np.meshgrid(g, g)
-    keep = np.hypot(gx, gy) <= radius
+    keep = (np.hypot(gx, gy) <= radius) & (rng.random(gx.shape) < 0.4)  # ground partly seen
     cells = [np.c_[gx[keep], gy[keep], np.full(keep.sum(), -1.75)]]
-    for _ in range(30):
+    for _ in range(12):
         cx, cy = rng.uniform(-radius, radius, 2)
         w, d, h = rng.uniform(1, 8), rng.uniform(1, 8), rng.uniform(1, 7)
         xs, ys, zs = np.arange(cx - w, cx + w, res), np.arange(cy - d, cy + d, res), np.arange(-1.25, h - 1.75, res)
