@@ -154,3 +154,13 @@ def test_bad_options(arg: str) -> None:
 def test_unknown_sequence() -> None:
     with pytest.raises(ConfigError, match="11"):
         SimDataset().open("11")
+
+
+def test_thread_safe() -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    seq = SimDataset("frames=4").open("10")
+    ref = [seq.points(i) for i in range(4)]
+    with ThreadPoolExecutor(2) as ex:
+        got = list(ex.map(seq.points, [3, 2, 1, 0, 3, 2, 1, 0]))
+    assert all(np.array_equal(g, ref[i]) for g, i in zip(got, [3, 2, 1, 0, 3, 2, 1, 0]))

@@ -159,8 +159,8 @@ class _City:
                 self.wall(side, s + w / 2 + gap / 2, self.lot + 0.8, w + gap - 0.2, self.u(1.0, 1.7), 0.8, "hedge")
             if setback > 3.5 and self.rng.random() < 0.6:
                 self.tree(side, s + self.u(0, w), self.lot + setback / 2 + 0.5, self.lot + 0.5, scale=self.u(0.6, 1.0))
-            if self.rng.random() < 0.3:
-                self.bush(side, s + w + gap / 2, self.lot + self.u(2, 6))
+            for _ in range(int(self.rng.integers(0, 3))):  # shrubs in the front yard and the gap
+                self.bush(side, s + self.u(-1, w + gap), self.lot + self.u(1.5, max(setback, 2.0)))
             if self.rng.random() < 0.25:
                 gw = self.u(3.2, 6.0)
                 self.building(side, s + w + gap / 2, setback + self.u(2, 6), gw, self.u(5, 7), self.u(2.3, 3.0))

@@ -112,7 +112,6 @@ class LidarSim:
         self.ground_id = self.scene.add_triangles(o3d.core.Tensor(gv), o3d.core.Tensor(gt))
         self.n_triangles = len(t)
         self.dirs = beam_directions(sensor)
-        self._rays = np.empty((len(self.dirs), 6), dtype=np.float32)
         self._dirs4 = np.zeros((len(self.dirs), 4), dtype=np.float32)
         self._dirs4[:, :3] = self.dirs
         # Attributes by primitive id; the last entry serves rays that hit nothing (or the ground).
@@ -124,12 +123,16 @@ class LidarSim:
 
     def cast(self, pose: np.ndarray) -> dict[str, np.ndarray]:
         """Noise-free cast from a sensor-to-world pose: t_hit (inf: no hit), geometry_ids,
-        primitive_ids, primitive_normals (numpy arrays, one row per beam direction)."""
+        primitive_ids, primitive_normals and the world-frame rays (numpy arrays, one row per
+        beam direction). Safe to call from several threads at once."""
         rot = pose[:3, :3].astype(np.float32)
-        self._rays[:, :3] = pose[:3, 3].astype(np.float32)
-        self._rays[:, 3:] = self.dirs @ rot.T  # (a strided matmul output is 100x slower)
-        out = self.scene.cast_rays(self._o3c.Tensor.from_numpy(self._rays))
-        return {k: out[k].numpy() for k in ("t_hit", "geometry_ids", "primitive_ids", "primitive_normals")}
+        rays = np.empty((len(self.dirs), 6), dtype=np.float32)
+        rays[:, :3] = pose[:3, 3].astype(np.float32)
+        rays[:, 3:] = self.dirs @ rot.T  # (a strided matmul output is 100x slower)
+        out = self.scene.cast_rays(self._o3c.Tensor.from_numpy(rays))
+        res = {k: out[k].numpy() for k in ("t_hit", "geometry_ids", "primitive_ids", "primitive_normals")}
+        res["rays"] = rays
+        return res
 
     def ranges(self, pose: np.ndarray) -> np.ndarray:
         """Noise-free range of every beam (inf where nothing is hit within range)."""
@@ -147,7 +150,7 @@ class LidarSim:
         t = out["t_hit"]
         valid = (t <= sen.max_range_m) & (t >= sen.min_range_m)
         t = np.where(valid, t, f32(1.0))
-        d_world = self._rays[:, 3:]
+        d_world = out["rays"][:, 3:]
         cos = np.abs(np.einsum("ij,ij->i", out["primitive_normals"], d_world))
         prim = np.where(out["geometry_ids"] == self.objects_id, out["primitive_ids"], len(self.tri_refl) - 1)
         prim = np.minimum(prim, len(self.tri_refl) - 1)
