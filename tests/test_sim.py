@@ -133,8 +133,8 @@ def test_same_place_same_look_different_places_differ() -> None:
     revisit = _iou(_occupancy(seq.points(i), seq.poses[i]), _occupancy(seq.points(j), seq.poses[j]))
     elsewhere = int(np.argmax(np.linalg.norm(xy - xy[i], axis=1)))
     other = _iou(_occupancy(seq.points(i)), _occupancy(seq.points(elsewhere)))
-    assert revisit > 0.4
-    assert other < revisit / 2
+    assert revisit > 0.6
+    assert other < 0.2
 
 
 def test_pickles_without_its_scene() -> None:

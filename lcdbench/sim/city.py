@@ -44,6 +44,7 @@ class _City:
         self.lot = self.hw + self.sw  # where private land starts
 
     def u(self, a: float, b: float) -> float:
+        """A uniform draw in [a, b)."""
         return float(self.rng.uniform(a, b))
 
     # -- objects --------------------------------------------------------------------------
@@ -64,6 +65,7 @@ class _City:
         return self.p.place(side, s, v, parts, trunk_dmin, THIN)
 
     def bush(self, side: StreetSide, s: float, v: float) -> bool:
+        """A shrub (a short, porous cylinder) on private land."""
         r = self.u(0.5, 1.3)
         return self.p.place(side, s, v, [Part("cyl", 0, 0, r, r, 0.0, self.u(0.6, 1.6), _r(self.rng, "hedge"), mat=MAT_VEGETATION)],
                             self.lot, THIN)
@@ -86,6 +88,7 @@ class _City:
         return self.p.place(side, s, v, parts, self.hw - 2.0 if dmin is None else dmin, CAR, yaw_jitter=yaw)
 
     def lamp(self, side: StreetSide, s: float) -> bool:
+        """A street lamp by the kerb: pole, arm over the road, lamp head."""
         h = self.u(6.5, 9.0)
         arm = self.u(1.2, 2.2)
         pole = _r(self.rng, "pole")
@@ -97,6 +100,7 @@ class _City:
         return self.p.place(side, s, self.hw + 0.45, parts, self.hw + 0.2, THIN)
 
     def sign(self, side: StreetSide, s: float) -> bool:
+        """A traffic sign facing the traffic (retro-reflective plate on a thin pole)."""
         h = self.u(2.3, 3.0)
         parts = [
             Part("cyl", 0, 0, 0.04, 0.04, 0.0, h, _r(self.rng, "pole"), allow=(FREE, SIDEWALK)),
@@ -139,12 +143,14 @@ class _City:
         return self.p.place(side, s, v, parts, self.lot + 0.2, SOLID)
 
     def wall(self, side: StreetSide, s: float, v: float, length: float, height: float, thick: float, mat: str) -> bool:
+        """A wall, fence or hedge parallel to the street."""
         kind = MAT_VEGETATION if mat == "hedge" else 0
         return self.p.place(side, s, v, [Part("box", 0, 0, length / 2, thick / 2, 0.0, height, _r(self.rng, mat), mat=kind)],
                             self.lot - 0.3, SOLID)
 
     # -- street-side characters -----------------------------------------------------------
     def houses(self, side: StreetSide, s0: float, s1: float) -> None:
+        """Detached houses with gable roofs, front fences or hedges, yard trees, garages."""
         s = s0 + self.u(0, 3)
         while s < s1:
             w, d, setback = self.u(8, 13), self.u(8, 12), self.u(2, 6)
@@ -167,6 +173,7 @@ class _City:
             s += w + gap
 
     def apartments(self, side: StreetSide, s0: float, s1: float) -> None:
+        """Apartment blocks near the sidewalk, often terraced; courtyards and L-shapes."""
         base_h = self.u(9, 20)
         s = s0 + self.u(0, 2)
         while s < s1:
@@ -185,6 +192,7 @@ class _City:
             s += w + gap
 
     def commercial(self, side: StreetSide, s0: float, s1: float) -> None:
+        """Low, wide buildings set back behind parking lots."""
         s = s0 + self.u(0, 4)
         while s < s1:
             w, d, setback = self.u(20, 45), self.u(15, 30), self.u(8, 16)
@@ -203,6 +211,7 @@ class _City:
             s += w + self.u(3, 15)
 
     def park(self, side: StreetSide, s0: float, s1: float) -> None:
+        """Trees and shrubs scattered over open ground, sometimes fenced."""
         depth = self.u(20, 40)
         n = int((s1 - s0) * depth / self.u(60, 150))
         if self.rng.random() < 0.4:
@@ -215,6 +224,7 @@ class _City:
                 self.bush(side, s, v)
 
     def wall_side(self, side: StreetSide, s0: float, s1: float) -> None:
+        """A long wall along the sidewalk with trees (and sometimes buildings) behind."""
         h, thick, mat = self.u(1.8, 3.0), self.u(0.2, 0.4), "wall"
         s = s0
         while s < s1:
@@ -230,6 +240,7 @@ class _City:
             self.apartments(side, s0, s1)  # buildings further back
 
     def industrial(self, side: StreetSide, s0: float, s1: float) -> None:
+        """Large halls behind a fence, containers in the yards."""
         s = s0 + self.u(0, 4)
         self.wall(side, (s0 + s1) / 2, self.lot + 0.4, s1 - s0, 2.0, 0.06, "fence")
         while s < s1:
@@ -243,6 +254,7 @@ class _City:
 
     # -- street furniture -----------------------------------------------------------------
     def sidewalk(self, side: StreetSide, s0: float, s1: float) -> None:
+        """The raised sidewalk (kerb), in 6 m slabs that follow the slope."""
         s = s0
         while s < s1:
             ln = min(6.0, s1 - s)
@@ -253,6 +265,7 @@ class _City:
             s += ln
 
     def furniture(self, side: StreetSide, s0: float, s1: float, lamps: bool) -> None:
+        """Street trees, lamps, a sign and parked cars along one side of a street."""
         if self.rng.random() < 0.6:  # a row of street trees
             s = s0 + self.u(2, 6)
             while s < s1:
@@ -265,6 +278,12 @@ class _City:
                 s += self.u(25, 40)
         if self.rng.random() < 0.3:
             self.sign(side, s0 + self.u(0, 3))
+        if self.rng.random() < 0.4:  # bins and bollards at the back of the sidewalk
+            for _ in range(int(self.rng.integers(1, 4))):
+                hs = self.u(0.2, 0.35)
+                self.p.place(side, self.u(s0, s1), self.lot - 0.4,
+                             [Part("box", 0, 0, hs, hs, 0.0, self.u(0.8, 1.2), _r(self.rng, "wall"))],
+                             self.hw + 0.5, THIN, allow=(FREE, SIDEWALK))
         if self.rng.random() < 0.7:  # parked cars along the kerb
             s = s0 + self.u(3, 6)
             dense = self.u(0.6, 0.95)
