@@ -248,3 +248,11 @@ def test_cli_one_line_error(tmp_path: Path) -> None:
     assert res.exit_code == 2
     lines = [ln for ln in res.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and "bad.txt:1" in lines[0]
+
+
+def test_rewrite_shorter_leaves_no_stale_scans(tmp_path: Path) -> None:
+    sim = SimDataset("frames=3").open("10")
+    write_sequence(tmp_path, "10", sim, show_progress=False)
+    write_sequence(tmp_path, "10", sim, frames=2, show_progress=False)
+    seq = KittiDataset(str(tmp_path)).open("10")  # would fail on a count mismatch
+    assert len(seq) == 2
