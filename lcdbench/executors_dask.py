@@ -136,30 +136,48 @@ class DaskExecutor(Executor):
         dashboard_address: str = DASHBOARD_ADDRESS,
     ) -> None:
         distributed = _import_distributed()
-        import dask
 
-        self._cluster = None
+        self._cluster: Any = None
+        # dask logs at INFO through the root handler: quiet it in this process while the executor
+        # lives, and in LocalCluster workers through the dask config they inherit.
+        level = _dask_log_level()
+        self._dask_logger = logging.getLogger("distributed")
+        self._old_level = self._dask_logger.level
+        self._dask_logger.setLevel(level)
         timeout = CONNECT_TIMEOUT_S if connect_timeout_s is None else connect_timeout_s
-        if scheduler:
-            self._client = _connect(distributed, scheduler, timeout)
-            log.info("connected to the dask scheduler at %s (%d workers)", scheduler,
-                     len(self._client.scheduler_info().get("workers", {})))
-        else:
-            if jobs < 1:
-                raise ConfigError(f"--jobs must be >= 1, got {jobs}")
-            with dask.config.set({"distributed.scheduler.allowed-failures": allowed_failures}), \
-                    warnings.catch_warnings():
-                warnings.filterwarnings("ignore", message=r"Port \d+ is already in use")
-                self._cluster = distributed.LocalCluster(
-                    n_workers=jobs, threads_per_worker=1, processes=True,
-                    dashboard_address=dashboard_address, silence_logs=_dask_log_level(),
-                    env={"LCDBENCH_PROGRESS": "0"},
-                )
-            self._client = distributed.Client(self._cluster, set_as_default=False)
-            log.info("started a dask LocalCluster of %d worker processes at %s", jobs, self._cluster.scheduler_address)
+        try:
+            if scheduler:
+                self._client = _connect(distributed, scheduler, timeout)
+                log.info("connected to the dask scheduler at %s (%d workers)", scheduler,
+                         len(self._client.scheduler_info().get("workers", {})))
+            else:
+                self._start_local(distributed, jobs, allowed_failures, dashboard_address, level)
+        except BaseException:
+            if self._cluster is not None:
+                self._cluster.close()
+            self._dask_logger.setLevel(self._old_level)
+            raise
         link = self.dashboard_link
         if link:
             log.info("dask dashboard: %s", link)
+
+    def _start_local(self, distributed: Any, jobs: int, allowed_failures: int, dashboard_address: str,
+                     level: int) -> None:
+        import dask
+
+        if jobs < 1:
+            raise ConfigError(f"--jobs must be >= 1, got {jobs}")
+        worker_config = {"distributed.scheduler.allowed-failures": allowed_failures,
+                         "logging.distributed": logging.getLevelName(level).lower()}
+        with dask.config.set(worker_config), warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=r"Port \d+ is already in use")
+            self._cluster = distributed.LocalCluster(
+                n_workers=jobs, threads_per_worker=1, processes=True,
+                dashboard_address=dashboard_address, silence_logs=level,
+                env={"LCDBENCH_PROGRESS": "0"},
+            )
+        self._client = distributed.Client(self._cluster, set_as_default=False)
+        log.info("started a dask LocalCluster of %d worker processes at %s", jobs, self._cluster.scheduler_address)
 
     @property
     def dashboard_link(self) -> str | None:
@@ -215,5 +233,8 @@ class DaskExecutor(Executor):
         try:
             self._client.close()
         finally:
-            if self._cluster is not None:
-                self._cluster.close()
+            try:
+                if self._cluster is not None:
+                    self._cluster.close()
+            finally:
+                self._dask_logger.setLevel(self._old_level)

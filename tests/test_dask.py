@@ -104,15 +104,15 @@ def test_grid_on_dask_matches_local_executor(tmp_path: Path, monkeypatch: pytest
     local = runner.invoke(cli, ["bench", *GRID_ARGS, "--out", str(tmp_path / "local")])
     assert local.exit_code == 0, local.output
     monkeypatch.setenv("LCDBENCH_PROGRESS", "1")  # the grid's bar, in this process only
-    with runner.isolated_filesystem(temp_dir=tmp_path):
-        # A relative --out: with dask it is made absolute for the workers.
-        res = runner.invoke(cli, ["bench", *GRID_ARGS, "--executor", "dask", "-j", "2", "--out", "dask"])
-        assert res.exit_code == 0, res.output
-        assert "dask dashboard: http://" in res.output
-        assert "4 cells: 0 finished before, 4 run now, 0 failed" in res.output
-        assert "5/5" in res.output  # one map pass + four cells, on one progress bar
-        dask_out = Path("dask").resolve()
-        _assert_same_runs(tmp_path / "local", dask_out)
+    monkeypatch.setenv("LCDBENCH_CACHE", str(tmp_path / "dask-cache"))  # workers compute the maps themselves
+    monkeypatch.chdir(tmp_path)  # a relative --out: with dask it is made absolute for the workers
+    res = runner.invoke(cli, ["bench", *GRID_ARGS, "--executor", "dask", "-j", "2", "--out", "dask"])
+    assert res.exit_code == 0, res.output
+    assert "dask dashboard: http://" in res.output
+    assert "4 cells: 0 finished before, 4 run now, 0 failed" in res.output
+    assert "5/5" in res.output  # one map pass + four cells, on one progress bar
+    assert any((tmp_path / "dask-cache").iterdir())
+    _assert_same_runs(tmp_path / "local", tmp_path / "dask")
 
 
 def test_grid_completes_when_a_worker_dies_in_a_cell(executor: DaskExecutor, tmp_path: Path,
@@ -142,6 +142,34 @@ def test_grid_completes_when_a_worker_dies_in_a_cell(executor: DaskExecutor, tmp
     assert sorted(outcome.ran) == sorted(c.label for c in cells) and not outcome.failed
     assert not (Path(target) / LOCK_NAME).exists()
     _assert_same_runs(ref, tmp_path / "faulty")
+
+
+def test_two_workers_racing_for_one_cell_compute_it_once(executor: DaskExecutor, tmp_path: Path) -> None:
+    cell = _cells(tmp_path / "out")[0]
+    counter = str(tmp_path / "computed")
+
+    def counted_run_cell(c: bench.Cell) -> str:
+        import os
+
+        from lcdbench import bench as worker_bench
+
+        real_run = worker_bench.run
+
+        def counting_run(config, out_dir, command=None):
+            with open(counter, "a") as f:
+                f.write(f"{os.getpid()}\n")
+            return real_run(config, out_dir, command=command)
+
+        worker_bench.run = counting_run
+        try:
+            return worker_bench.run_cell(c)
+        finally:
+            worker_bench.run = real_run
+
+    outcomes = list(executor.run(counted_run_cell, [cell, cell]))  # the same cell on both workers at once
+    assert [o for _, o in outcomes] == [cell.out_dir, cell.out_dir]
+    assert len(Path(counter).read_text().split()) == 1
+    assert bench.is_finished(cell)
 
 
 def test_unreachable_scheduler_is_a_one_line_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
