@@ -110,6 +110,35 @@ class HeadSequence(Sequence):
         return f"{self.base.identity()}[:{self.n}]"
 
 
+class TimedSequence(Sequence):
+    """Another sequence, counting the seconds spent reading (or simulating) scans."""
+
+    def __init__(self, base: Sequence) -> None:
+        self.base = base
+        self.id = base.id
+        self.read_s = 0.0
+
+    @property
+    def poses(self) -> np.ndarray:
+        return self.base.poses
+
+    @property
+    def times(self) -> np.ndarray:
+        return self.base.times
+
+    def points(self, i: int) -> np.ndarray:
+        import time
+
+        t0 = time.perf_counter()
+        try:
+            return self.base.points(i)
+        finally:
+            self.read_s += time.perf_counter() - t0
+
+    def identity(self) -> str:
+        return self.base.identity()
+
+
 def hash_arrays(*arrays: np.ndarray) -> str:
     """A short, stable hex digest of arrays' bytes, shapes and dtypes."""
     h = hashlib.sha256()

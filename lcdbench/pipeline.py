@@ -17,7 +17,7 @@ import numpy as np
 from . import defaults, registry
 from .descriptor import Descriptor
 from .errors import ConfigError
-from .frames import HeadSequence, Sequence, pose_xy_yaw
+from .frames import HeadSequence, Sequence, TimedSequence, pose_xy_yaw
 from .maps import MapBatch
 from .protocol import Protocol
 from .result import Result
@@ -83,6 +83,7 @@ class _SequenceOutcome:
     arrays: dict[str, np.ndarray]
     metrics: dict[str, Any]
     n_frames: int
+    scan_s: float
     mapping_s: float
     describe_s: float
     n_described: int
@@ -101,14 +102,12 @@ def _run_sequence(
     viewpoints = {"ref": xy_yaw}
     if protocol.is_noisy:
         viewpoints["query"] = protocol.query_viewpoints(xy_yaw, seq.id)
+    timed = TimedSequence(seq)
     t0 = time.perf_counter()
-    maps = extract_maps(seq, viewpoints, descriptor.map_spec, descriptor.inputs, config.mapper_conf or None)
-    mapping_s = time.perf_counter() - t0
+    maps = extract_maps(timed, viewpoints, descriptor.map_spec, descriptor.inputs, config.mapper_conf or None)
+    # Reading or simulating scans is not mapping: it is timed apart.
+    mapping_s = time.perf_counter() - t0 - timed.read_s
     from_cache = all(bool(m.extra.get("from_cache", False)) for m in maps.values())
-    # A cached map set carries the time its computation took, so tables report real mapping cost.
-    recorded = [m.extra.get("mapping_s") for m in maps.values()]
-    if from_cache and all(r is not None for r in recorded):
-        mapping_s = float(max(recorded))
 
     t0 = time.perf_counter()
     f_ref = describe_all(descriptor, maps["ref"])
@@ -136,7 +135,7 @@ def _run_sequence(
         "true_xy_yaw": xy_yaw,
     }
     metrics = lcd_metrics(matches.score, correct, has_true)
-    return _SequenceOutcome(arrays, metrics, n, mapping_s, describe_s, n_described, matching_s, from_cache)
+    return _SequenceOutcome(arrays, metrics, n, timed.read_s, mapping_s, describe_s, n_described, matching_s, from_cache)
 
 
 def run(config: RunConfig, out_dir: str | Path | None = None, command: str | None = None) -> Result:
@@ -168,6 +167,7 @@ def run(config: RunConfig, out_dir: str | Path | None = None, command: str | Non
     metrics = lcd_metrics(arrays["score"], arrays["correct"], arrays["has_true_match"])
     n_frames = sum(o.n_frames for o in outcomes.values())
     timings = {
+        "scan_ms_per_frame": 1e3 * sum(o.scan_s for o in outcomes.values()) / n_frames,
         "mapping_ms_per_frame": 1e3 * sum(o.mapping_s for o in outcomes.values()) / n_frames,
         "descriptor_ms_per_frame": 1e3 * sum(o.describe_s for o in outcomes.values())
         / max(1, sum(o.n_described for o in outcomes.values())),

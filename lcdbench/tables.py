@@ -38,9 +38,9 @@ def run_summary(result: Result, tablefmt: str = "github") -> str:
                      pct(r.get("strict")), num(m.get("roc_auc")), num(m.get("max_f1")), num(m.get("average_precision"))])
     t = result.timings
     timing = tabulate(
-        [[num(t.get("mapping_ms_per_frame"), ".2f"), num(t.get("descriptor_ms_per_frame"), ".2f"),
+        [[num(t.get("scan_ms_per_frame"), ".2f"), num(t.get("mapping_ms_per_frame"), ".2f"), num(t.get("descriptor_ms_per_frame"), ".2f"),
           num(t.get("matching_ms_total"), ".0f"), "yes" if t.get("maps_from_cache") else "no"]],
-        headers=["mapping ms/frame", "descriptor ms/frame", "matching ms total", "maps from cache"],
+        headers=["scan read/sim ms/frame", "mapping ms/frame", "descriptor ms/frame", "matching ms total", "maps from cache"],
         tablefmt=tablefmt,
     )
     return tabulate(rows, headers=headers, tablefmt=tablefmt) + "\n\n" + timing
