@@ -51,6 +51,14 @@ def test_hits_are_occupied_and_only_there():
     assert (m.log_odds_at(between) < 0).all()
 
 
+def test_without_free_space_only_hits_change():
+    m = LocalMapper({"free_space": False})
+    w = wall(10.0, (-3, 3), (-1, 2))
+    m.insert(scan(w, pose_at(0, 0)), pose_at(0, 0))
+    assert len(m.occupied_keys()) == len(cells_of(w, m.res))
+    assert (m.grid >= 0).all()
+
+
 def test_clamping_at_octomap_defaults():
     m = LocalMapper()
     w = wall(6.0, (-2, 2), (-1, 1))

@@ -185,14 +185,16 @@ class LocalMapper:
         flat = (rx.astype(np.int32) * nxy + ry.astype(np.int32)) * nz + rz.astype(np.int32)
         hit, ray = self._hit, self._ray
         hit[flat[ok & ~far]] = True
-        hit_cells = np.flatnonzero(hit)
         g = self.grid.reshape(-1)
         if self.conf["free_space"]:
             ray[flat[ok]] = True
-            ray_cells = np.flatnonzero(ray)
+            ray_cells = np.flatnonzero(ray)  # the unique end cells, hits among them
             ray[ray_cells] = False
+            hit_cells = ray_cells[hit[ray_cells]]
             free_cells = self._free_cells(ray_cells, oc)
             g[free_cells] = np.maximum(g[free_cells] + self.l_miss, self.l_min)
+        else:
+            hit_cells = np.flatnonzero(hit)
         hit[hit_cells] = False
         g[hit_cells] = np.minimum(g[hit_cells] + self.l_hit, self.l_max)
         self._clear_outside_radius(oc)
