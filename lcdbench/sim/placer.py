@@ -77,6 +77,7 @@ class Placer:
         #: Distance of each cell to the nearest street centre line (m).
         self.dist = distance_transform_edt(centre, sampling=res).astype(np.float32)
         self.occ = np.zeros(shape, dtype=np.uint8)
+        self._luts: dict[tuple[int, ...], np.ndarray] = {}
         self.plane = np.asarray(plane, dtype=np.float64)
         self.boxes: list[tuple] = []
         self.cyls: list[tuple] = []
@@ -94,11 +95,11 @@ class Placer:
         when it leaves the raster."""
         hx, hy = max(hx - shrink, 0.05), max(hy - shrink, 0.05)
         step = self.res * 0.7
-        u = np.linspace(-hx, hx, int(np.ceil(2 * hx / step)) + 1)
-        v = np.linspace(-hy, hy, int(np.ceil(2 * hy / step)) + 1)
-        uu, vv = np.meshgrid(u, v, indexing="ij")
+        nu, nv = int(np.ceil(2 * hx / step)) + 1, int(np.ceil(2 * hy / step)) + 1
+        u = (np.arange(nu) * (2 * hx / (nu - 1)) - hx)[:, None]
+        v = (np.arange(nv) * (2 * hy / (nv - 1)) - hy)[None, :]
         c, s = np.cos(yaw), np.sin(yaw)
-        return self._cells((cx + c * uu - s * vv).ravel(), (cy + s * uu + c * vv).ravel())
+        return self._cells((cx + c * u - s * v).ravel(), (cy + s * u + c * v).ravel())
 
     def disc_cells(self, cx: float, cy: float, r: float):
         """Raster cells under a disc, or None when it leaves the raster."""
@@ -115,7 +116,12 @@ class Placer:
         resolution) and of an allowed class."""
         if cells is None:
             return False
-        return bool(self.dist[cells].min() >= dmin - self.res and np.isin(self.occ[cells], allow).all())
+        if self.dist[cells].min() < dmin - self.res:
+            return False
+        lut = self._luts.get(allow)
+        if lut is None:
+            lut = self._luts[allow] = np.isin(np.arange(256), allow)
+        return bool(lut[self.occ[cells]].all())
 
     def mark(self, cells, code: int) -> None:
         """Claim cells for one class."""
