@@ -1,1 +1,12 @@
-"""lcdbench.sim."""
+"""The embedded LiDAR simulator (SIMULATED data; the `sim` dataset is in lcdbench.datasets.sim).
+
+config.py     sequence table (lengths, revisit styles), sensor and city parameters, SIM_VERSION
+roads.py      the road grid and routes with same- and opposite-direction revisits
+trajectory.py rounded lane paths, speed profiles at 10 Hz, poses on the sloped ground
+world.py      the static world: boxes, vertical cylinders, ground plane, reflectance raster
+placer.py     placement bookkeeping (roads kept clear, solids kept apart)
+city.py       what stands along the streets: buildings, trees, poles, walls, parked cars
+scenario.py   a sequence's poses plus the recipe of its world (procedural or along a route)
+sensor.py     HDL-64E beam pattern and return model, ray cast with Open3D's RaycastingScene
+oracle.py     an independent analytic numpy caster that checks sensor.py in the tests
+"""
