@@ -31,7 +31,7 @@ def cluster():
     """A running 2-worker cluster that the executor connects to by address (like a remote one)."""
     import dask
 
-    with dask.config.set({"distributed.scheduler.allowed-failures": 3}):
+    with dask.config.set({"distributed.scheduler.allowed-failures": 3, "logging.distributed": "critical"}):
         c = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                      dashboard_address=":0", silence_logs=logging.CRITICAL)
     yield c
@@ -83,6 +83,18 @@ def test_executor_yields_every_outcome_including_errors(executor: DaskExecutor) 
     assert list(executor.run(work, [])) == []
 
 
+def test_tasks_see_this_processes_cache_folder(executor: DaskExecutor, tmp_path: Path,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    from lcdbench.storage import cache_dir
+
+    monkeypatch.setenv("LCDBENCH_CACHE", str(tmp_path / "shared-cache"))
+
+    def where(_: int) -> tuple[str, str]:
+        return str(cache_dir()), os.environ.get("LCDBENCH_PROGRESS", "")
+
+    assert {o for _, o in executor.run(where, [0, 1, 2, 3])} == {(str(tmp_path / "shared-cache"), "0")}
+
+
 def test_task_on_a_killed_worker_runs_again(executor: DaskExecutor, tmp_path: Path) -> None:
     marker = str(tmp_path / "killed")
 
@@ -97,7 +109,7 @@ def test_task_on_a_killed_worker_runs_again(executor: DaskExecutor, tmp_path: Pa
     assert sorted(got) == [0, 1, 2, 3] and all(v[0] == k for k, v in got.items())
 
 
-def test_grid_on_dask_matches_local_executor(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_grid_on_dask_matches_local_executor(cluster, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from click.testing import CliRunner
 
     runner = CliRunner()
@@ -112,6 +124,15 @@ def test_grid_on_dask_matches_local_executor(tmp_path: Path, monkeypatch: pytest
     assert "4 cells: 0 finished before, 4 run now, 0 failed" in res.output
     assert "5/5" in res.output  # one map pass + four cells, on one progress bar
     assert any((tmp_path / "dask-cache").iterdir())
+    _assert_same_runs(tmp_path / "local", tmp_path / "dask")
+
+    # Resume on a running cluster: only the cell whose result is gone runs.
+    redo = next((tmp_path / "dask").rglob("result.json"))
+    redo.unlink()
+    res = runner.invoke(cli, ["bench", *GRID_ARGS, "--scheduler", cluster.scheduler_address, "--out", "dask"])
+    assert res.exit_code == 0, res.output
+    assert "4 cells: 3 finished before, 1 run now, 0 failed" in res.output
+    assert json.loads(redo.read_text())["metrics"]
     _assert_same_runs(tmp_path / "local", tmp_path / "dask")
 
 
