@@ -2,7 +2,40 @@
 
 from __future__ import annotations
 
+import logging
+from pathlib import Path
+
 import click
+
+log = logging.getLogger(__name__)
+
+
+def _sample_figures(ctx: click.Context, sequence: str, frames: str):
+    """Figure makers that reuse `lcdbench show maps` and `show recon` (paper Figs. 1 and 8)."""
+    from ..errors import LcdError
+    from . import show
+
+    def maps_fig(out_dir: Path, runs: list) -> list[tuple[str, str]]:
+        dataset = runs[0].info.get("dataset", "sim")
+        ctx.invoke(show.maps, sequence=sequence, frames=frames, output=str(out_dir / "maps.png"), dataset=dataset)
+        return [(f"Sample local maps of {dataset} sequence {sequence}: top views beside voxel grids (as the paper's Fig. 1)",
+                 "maps.png")]
+
+    def recon_fig(out_dir: Path, runs: list) -> list[tuple[str, str]]:
+        made = []
+        for d in ("2d", "mix"):
+            if not any(r.info["descriptor"] == d for r in runs):
+                continue
+            name = f"recon_{d}.png"
+            try:
+                ctx.invoke(show.recon, descriptor=d, output=str(out_dir / name))
+            except LcdError as e:
+                log.warning("no reconstruction figure for %s: %s", d, e)
+                continue
+            made.append((f"Top views of the test sequences beside De(En(x)) of the {d} BiGAN (as the paper's Fig. 8)", name))
+        return made
+
+    return [maps_fig, recon_fig]
 
 
 @click.command("report")
@@ -11,10 +44,17 @@ import click
 @click.option("--format", "fmt", type=click.Choice(["md", "csv", "json"]), default="md", show_default=True,
               help="md: tables and PNG figures beside the file; csv/json: the aggregated table.")
 @click.option("--figures/--no-figures", default=True, show_default=True, help="Write PR-curve and AUC figures (md only).")
-def command(results: tuple[str, ...], output: str, fmt: str, figures: bool) -> None:
+@click.option("--samples/--no-samples", default=False, show_default=True,
+              help="Also draw sample maps (Fig. 1) and BiGAN reconstructions (Fig. 8); needs the dataset.")
+@click.option("--sample-sequence", default="00", show_default=True, help="Sequence of the sample figures.")
+@click.option("--sample-frames", default="100,400,700", show_default=True, help="Frames of the sample-map figure.")
+@click.pass_context
+def command(ctx: click.Context, results: tuple[str, ...], output: str, fmt: str, figures: bool, samples: bool,
+            sample_sequence: str, sample_frames: str) -> None:
     """Tables (recall at 100% precision in both conventions, ROC AUC, max F1, AP, timings),
     mean ± std over noise seeds, and figures, from RESULTS (run folders or folders of runs)."""
     from ..reporting import make_report
 
-    path = make_report(list(results), output, fmt=fmt, figures=figures)
+    extra = _sample_figures(ctx, sample_sequence, sample_frames) if (samples and figures) else None
+    path = make_report(list(results), output, fmt=fmt, figures=figures, sample_figures=extra)
     click.echo(f"wrote {path}")
