@@ -88,3 +88,30 @@ def test_show_recon(trained, tmp_path, monkeypatch):
                                  "--sequences", "00", "--per-sequence", "2"])
     assert r.exit_code == 0, r.output
     assert png.stat().st_size > 2000
+
+
+def test_train_from_snapshot(trained, tmp_path):
+    out, _, _ = trained
+    snap = out / "train_data.npz"
+    assert snap.exists()
+    from lcdbench.descriptors.bigan.data import load_training_snapshot
+
+    d = load_training_snapshot(snap)
+    ref = _tiny()
+    np.testing.assert_array_equal(d.top_view, ref.top_view)
+    np.testing.assert_array_equal(d.voxels, ref.voxels)
+    assert d.data_hash == ref.data_hash
+    r = CliRunner().invoke(cli, ["train", "-d", "3d", "--epochs", "1", "--batch-size", "2", "--data", str(snap),
+                                 "--out", str(tmp_path / "r3"), "--export", str(tmp_path / "w3")])
+    assert r.exit_code == 0, r.output
+    meta = json.loads((tmp_path / "w3" / "3d.json").read_text())
+    assert meta["training_data"]["hash"] == ref.data_hash
+    assert meta["training_data"]["snapshot"] == "train_data.npz"
+
+
+def test_bad_snapshot_is_data_error(tmp_path):
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"garbage")
+    r = CliRunner().invoke(cli, ["train", "-d", "2d", "--data", str(bad), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2
+    assert "bad.npz" in r.output

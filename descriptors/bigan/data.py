@@ -10,12 +10,14 @@ samples and share one map cache and one data hash.
 
 from __future__ import annotations
 
+import json
 import logging
 import re
+from pathlib import Path
 
 import numpy as np
 
-from lcdbench.errors import ConfigError
+from lcdbench.errors import ConfigError, DataError
 from lcdbench.frames import hash_arrays, pose_xy_yaw
 from lcdbench.maps import MapSpec
 
@@ -122,3 +124,47 @@ def load_training_set(
         "map_spec": spec.to_dict(),
     }
     return TrainingSet(top_view=top, voxels=vox, data_hash=hash_arrays(top, vox), info=info)
+
+
+def save_training_set(data: TrainingSet, path: str | Path) -> Path:
+    """Freeze a training set into one .npz (voxels bit-packed, info as JSON text), atomically.
+
+    Training all models from one snapshot guarantees that 2d, 3d and mix see the very same maps
+    even when the simulator or the mapper change between the runs.
+    """
+    from lcdbench.storage import atomic_savez
+
+    if data.top_view is None or data.voxels is None:
+        raise ConfigError("a training-set snapshot needs both top views and voxels")
+    path = Path(path)
+    atomic_savez(
+        path,
+        top_view=data.top_view,
+        voxels_packed=np.packbits(data.voxels.reshape(len(data), -1), axis=1),
+        voxel_shape=np.asarray(data.voxels.shape[1:], np.int64),
+        data_hash=np.asarray(data.data_hash),
+        info_json=np.asarray(json.dumps(data.info, default=str)),
+    )
+    return path
+
+
+def load_training_snapshot(path: str | Path) -> TrainingSet:
+    """A training set frozen by save_training_set; DataError naming the file when it is bad."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            top = z["top_view"]
+            shape = tuple(int(s) for s in z["voxel_shape"])
+            vox = np.unpackbits(z["voxels_packed"], axis=1, count=int(np.prod(shape))).astype(bool)
+            vox = vox.reshape(len(top), *shape)
+            want = str(z["data_hash"])
+            info = json.loads(str(z["info_json"]))
+    except FileNotFoundError:
+        raise DataError(f"{path}: training-set snapshot missing") from None
+    except (OSError, KeyError, ValueError) as e:
+        raise DataError(f"{path}: not a readable training-set snapshot ({e})") from e
+    got = hash_arrays(top, vox)
+    if got != want:
+        raise DataError(f"{path}: training-set snapshot is corrupt (hash {got}, recorded {want})")
+    info = {**info, "snapshot": path.name}
+    return TrainingSet(top_view=top, voxels=vox, data_hash=got, info=info)

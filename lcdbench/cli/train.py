@@ -22,15 +22,18 @@ from ._common import dataset_option
 @click.option("--reweight", type=click.Choice(["sample", "loss", "none"]), default=None,
               help="mix only: how Algorithm 1's weights act (default: sample = sampling probabilities).")
 @click.option("--threads", type=int, default=1, show_default=True, help="torch CPU threads (0 = torch's default).")
+@click.option("--data", "data_file", type=click.Path(dir_okay=False), default=None,
+              help="Train on a frozen training-set snapshot (the train_data.npz another run wrote) instead of --dataset.")
 @click.option("--export", "export_dir", type=click.Path(file_okay=False), default=None,
               help="Also write the encoder weights + metadata JSON here (e.g. descriptors/bigan/weights).")
 def command(descriptor, dataset, sequences, epochs, device, seed, out, batch_size, max_samples, no_augment,
-            reweight, threads, export_dir) -> None:
+            reweight, threads, data_file, export_dir) -> None:
     """Train a BiGAN descriptor; checkpoints each epoch and resumes after interruption.
 
-    Rerunning the same command continues from the last checkpoint in --out. After the last
-    epoch the encoder weights (float16) and a metadata JSON are written to --out/export and,
-    with --export, to that folder too.
+    Rerunning the same command continues from the last checkpoint in --out. The training maps
+    are frozen into --out/train_data.npz; `--data` trains on such a snapshot, so several models
+    see the very same maps. After the last epoch the encoder weights (float16) and a metadata
+    JSON are written to --out/export and, with --export, to that folder too.
     """
     import platform
     import shlex
@@ -44,7 +47,7 @@ def command(descriptor, dataset, sequences, epochs, device, seed, out, batch_siz
     import torch
 
     from .. import __version__
-    from ..descriptors.bigan.data import load_training_set, parse_sequences
+    from ..descriptors.bigan.data import load_training_set, load_training_snapshot, parse_sequences, save_training_set
     from ..descriptors.bigan.training import CURVES_CSV, CURVES_PNG, Trainer, TrainConfig
     from ..descriptors.bigan.weights import export_weights
 
@@ -60,8 +63,13 @@ def command(descriptor, dataset, sequences, epochs, device, seed, out, batch_siz
         cfg_kwargs["reweight"] = reweight
     cfg = TrainConfig(**cfg_kwargs)
     out_dir = Path(out or Path(defaults.RESULTS_DIR) / "train" / descriptor)
-    seqs = parse_sequences(sequences)
-    data = load_training_set(dataset, seqs, seed=seed, augment=not no_augment, max_samples=max_samples)
+    if data_file:
+        data = load_training_snapshot(data_file)
+        dataset, seqs = data.info.get("dataset", dataset), list(data.info.get("sequences", []))
+    else:
+        seqs = parse_sequences(sequences)
+        data = load_training_set(dataset, seqs, seed=seed, augment=not no_augment, max_samples=max_samples)
+        save_training_set(data, out_dir / "train_data.npz")
     t_data = time.perf_counter() - t_start
     click.echo(f"training data: {len(data)} samples from {dataset} {','.join(seqs)} (hash {data.data_hash}), "
                f"{t_data:.0f} s", err=True)
