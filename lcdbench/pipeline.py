@@ -17,6 +17,7 @@ import numpy as np
 from . import defaults, registry
 from .descriptor import Descriptor
 from .errors import ConfigError
+from .hashing import digest
 from .frames import HeadSequence, Sequence, TimedSequence, pose_xy_yaw
 from .maps import MapBatch
 from .protocol import Protocol
@@ -67,8 +68,14 @@ def run_name(descriptor: str, protocol: Protocol, matcher: str = defaults.MATCHE
 
 
 def default_run_dir(config: RunConfig, root: str | Path = defaults.RESULTS_DIR) -> Path:
-    """results/<dataset>/<descriptor>__<protocol>__<matcher>__seed<k>."""
-    return Path(root) / dataset_tag(config.dataset) / run_name(config.descriptor, config.protocol, config.matcher)
+    """results/<dataset>/<descriptor>__<protocol>__<matcher>__seed<k>[__<conf digest>]: runs with
+    non-default parameters get their own folder, named by a digest of those parameters."""
+    name = run_name(config.descriptor, config.protocol, config.matcher)
+    overrides = {k: v for k, v in (("descriptor", config.descriptor_conf), ("matcher", config.matcher_conf),
+                                   ("mapper", config.mapper_conf), ("frames", config.frames)) if v}
+    if overrides or config.sequences:
+        name += "__" + digest({**overrides, "sequences": list(config.sequences)}, 8)
+    return Path(root) / dataset_tag(config.dataset) / name
 
 
 def describe_all(descriptor: Descriptor, maps: MapBatch) -> np.ndarray:

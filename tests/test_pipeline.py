@@ -82,3 +82,23 @@ def test_unknown_descriptor_names_closest(tmp_path: Path) -> None:
     res = CliRunner().invoke(cli, ["run", "-d", "sda", "-p", "T1_R1", "-o", str(tmp_path)])
     assert res.exit_code == 2
     assert "did you mean 'sad'" in res.output
+
+
+def test_cli_parameters_reach_the_plugins(tmp_path: Path) -> None:
+    res = CliRunner().invoke(cli, ["run", "-d", "sad", "-p", "T0_R0", "-s", "00", "-n", "40", "-m", "seqslam",
+                                   "--set", "patch_side=4", "--matcher-set", "ds=6", "-o", str(tmp_path / "c")])
+    assert res.exit_code == 0, res.output
+    r = Result.load(tmp_path / "c", arrays=False)
+    assert r.info["descriptor_conf"]["patch_side"] == 4 and r.info["matcher_conf"]["ds"] == 6
+    res = CliRunner().invoke(cli, ["run", "-d", "sad", "-p", "T0_R0", "-s", "00", "-n", "40", "--set", "nope=1"])
+    assert res.exit_code == 2 and "unknown parameter" in res.output
+
+
+def test_default_run_dir_encodes_overrides() -> None:
+    from lcdbench.pipeline import default_run_dir
+
+    base = RunConfig(descriptor="sad", protocol=load_protocol("T1_R1"))
+    tuned = RunConfig(descriptor="sad", protocol=load_protocol("T1_R1"), descriptor_conf={"patch_side": 4})
+    assert default_run_dir(base).name == "sad__T1_R1__seqslam__seed0"
+    assert default_run_dir(tuned).name.startswith("sad__T1_R1__seqslam__seed0__")
+    assert default_run_dir(tuned) != default_run_dir(base)

@@ -16,3 +16,22 @@ dataset_option = click.option(
 def not_implemented(what: str, issue: int) -> None:
     """Fail honestly for a command a later issue fills in."""
     raise NotImplementedYet(f"{what} is not implemented yet (issue #{issue})")
+
+
+def parse_settings(items: tuple[str, ...], what: str) -> dict:
+    """KEY=VALUE pairs into a conf dict; values are read as JSON when they parse (numbers,
+    true/false, lists), else kept as strings."""
+    import json
+
+    from ..errors import ConfigError
+
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"{what}: expected KEY=VALUE, got {item!r}")
+        try:
+            out[key.strip()] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key.strip()] = value
+    return out

@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from .. import defaults
-from ._common import dataset_option
+from ._common import dataset_option, parse_settings
 
 
 @click.command("run")
@@ -16,10 +16,13 @@ from ._common import dataset_option
 @click.option("--matcher", "-m", default=defaults.MATCHER, show_default=True, help="Matcher plugin name (seqslam, nearest).")
 @click.option("--seed", type=int, default=None, help="Noise seed (default: the protocol's).")
 @click.option("--frames", "-n", type=int, default=None, help="Use only the first N frames of each sequence (quick runs).")
+@click.option("--set", "dsets", multiple=True, metavar="KEY=VALUE", help="Descriptor parameter (repeatable), e.g. --set max_range=30.")
+@click.option("--matcher-set", "msets", multiple=True, metavar="KEY=VALUE", help="Matcher parameter (repeatable), e.g. --matcher-set ds=20.")
 @click.option("--out", "-o", type=click.Path(file_okay=False), default=None,
               help=f"Run folder (default: {defaults.RESULTS_DIR}/<dataset>/<descriptor>__<protocol>__<matcher>__seed<k>).")
 def command(descriptor: str, protocol: str, dataset: str, sequences: tuple[str, ...], matcher: str,
-            seed: int | None, frames: int | None, out: str | None) -> None:
+            seed: int | None, frames: int | None, dsets: tuple[str, ...], msets: tuple[str, ...],
+            out: str | None) -> None:
     """Run DESCRIPTOR under PROTOCOL: local maps, features, matching and metrics.
 
     Writes result.json (metrics, timings, config, machine) and arrays.npz (per-query
@@ -33,7 +36,8 @@ def command(descriptor: str, protocol: str, dataset: str, sequences: tuple[str, 
     if seed is not None:
         proto = proto.with_seed(seed)
     config = RunConfig(descriptor=descriptor, protocol=proto, dataset=dataset, sequences=tuple(sequences),
-                       matcher=matcher, frames=frames)
+                       matcher=matcher, frames=frames, descriptor_conf=parse_settings(dsets, "--set"),
+                       matcher_conf=parse_settings(msets, "--matcher-set"))
     from . import INVOCATION
 
     result = run(config, out, command=INVOCATION)
