@@ -27,7 +27,7 @@ REFL = {
 #: Ground reflectance: asphalt, centre line, sidewalk, verge; and the texture amplitude.
 GROUND_REFL = {"asphalt": 0.36, "marking": 0.75, "sidewalk": 0.42, "verge": 0.3, "texture": 0.06}
 #: Street-side characters and their probabilities.
-CHARACTERS = {"houses": 0.3, "apartments": 0.3, "commercial": 0.12, "park": 0.1, "wall": 0.08, "industrial": 0.1}
+CHARACTERS = {"houses": 0.36, "apartments": 0.34, "commercial": 0.08, "park": 0.08, "wall": 0.07, "industrial": 0.07}
 CHUNK_M = (80.0, 200.0)
 
 
@@ -46,6 +46,21 @@ class _City:
     def u(self, a: float, b: float) -> float:
         """A uniform draw in [a, b)."""
         return float(self.rng.uniform(a, b))
+
+    def room(self, side: StreetSide, s: float, reach: float = 40.0) -> float:
+        """Depth of private land behind the lot line at s, up to the middle of the block."""
+        p, _, _, n = side.frame(s)
+        v = self.lot + np.arange(0.5, 2 * reach, 1.0)
+        pts = p[None, :] + v[:, None] * n[None, :]
+        cells = self.p._cells(pts[:, 0], pts[:, 1])
+        if cells is None:  # at the edge of the raster: the city ends
+            return reach
+        # The middle of the block: where the distance to the nearest street starts to shrink
+        # (the street behind comes nearer); a cross street beside the lot keeps it constant.
+        d = self.p.dist[cells]
+        back = np.flatnonzero(d[2:] - d[:-2] < -1.0)
+        mid = v[back[0]] if len(back) else v[-1]
+        return float(np.clip(mid - self.lot, 0.0, reach))
 
     # -- objects --------------------------------------------------------------------------
     def tree(self, side: StreetSide, s: float, v: float, trunk_dmin: float, scale: float = 1.0) -> bool:
@@ -110,7 +125,13 @@ class _City:
 
     def building(self, side: StreetSide, s: float, setback: float, w: float, d: float, h: float,
                  shape: str = "block") -> bool:
-        """A building with its front `setback` metres behind the sidewalk, centred at s."""
+        """A building with its front `setback` metres behind the sidewalk, centred at s, no
+        deeper than half the block (so that the street behind gets buildings too)."""
+        d = min(d, self.room(side, s) - setback)
+        if d < 5.0:
+            return False
+        if shape == "courtyard" and d < 20.0:
+            shape = "block"
         v = self.lot + setback + d / 2
         f, roof = _r(self.rng, "facade"), _r(self.rng, "roof")
         parts: list[Part] = []
@@ -140,28 +161,28 @@ class _City:
         elif shape == "block" and self.rng.random() < 0.25:  # a penthouse or a roof structure
             parts.append(Part("box", self.u(-w / 4, w / 4), 0, w * self.u(0.1, 0.25), d * self.u(0.15, 0.3),
                               h, h + self.u(2.0, 3.5), roof, check=False, mark=False))
-        return self.p.place(side, s, v, parts, self.lot + 0.2, SOLID)
+        return self.p.place(side, s, v, parts, self.lot + 0.2, SOLID, allow=(FREE, SIDEWALK))
 
     def wall(self, side: StreetSide, s: float, v: float, length: float, height: float, thick: float, mat: str) -> bool:
         """A wall, fence or hedge parallel to the street."""
         kind = MAT_VEGETATION if mat == "hedge" else 0
         return self.p.place(side, s, v, [Part("box", 0, 0, length / 2, thick / 2, 0.0, height, _r(self.rng, mat), mat=kind)],
-                            self.lot - 0.3, SOLID)
+                            self.lot - 0.3, SOLID, allow=(FREE, SIDEWALK))
 
     # -- street-side characters -----------------------------------------------------------
     def houses(self, side: StreetSide, s0: float, s1: float) -> None:
         """Detached houses with gable roofs, front fences or hedges, yard trees, garages."""
         s = s0 + self.u(0, 3)
         while s < s1:
-            w, d, setback = self.u(8, 13), self.u(8, 12), self.u(2, 6)
-            gap = self.u(3, 8)
+            w, d, setback = self.u(8, 13), self.u(8, 12), self.u(1.5, 5)
+            gap = self.u(2, 6)
             if not self.building(side, s + w / 2, setback, w, d, self.u(3.0, 5.5), "house"):
                 s += 2.0
                 continue
             front = self.rng.random()
-            if front < 0.35:
+            if front < 0.4:
                 self.wall(side, s + w / 2 + gap / 2, self.lot + 0.5, w + gap - 0.2, self.u(0.8, 1.4), 0.08, "fence")
-            elif front < 0.6:
+            elif front < 0.8:
                 self.wall(side, s + w / 2 + gap / 2, self.lot + 0.8, w + gap - 0.2, self.u(1.0, 1.7), 0.8, "hedge")
             if setback > 3.5 and self.rng.random() < 0.6:
                 self.tree(side, s + self.u(0, w), self.lot + setback / 2 + 0.5, self.lot + 0.5, scale=self.u(0.6, 1.0))
@@ -266,7 +287,7 @@ class _City:
 
     def furniture(self, side: StreetSide, s0: float, s1: float, lamps: bool) -> None:
         """Street trees, lamps, a sign and parked cars along one side of a street."""
-        if self.rng.random() < 0.6:  # a row of street trees
+        if self.rng.random() < 0.65:  # a row of street trees
             s = s0 + self.u(2, 6)
             while s < s1:
                 self.tree(side, s, self.hw + 1.0, self.hw + 0.5)
@@ -284,7 +305,7 @@ class _City:
                 self.p.place(side, self.u(s0, s1), self.lot - 0.4,
                              [Part("box", 0, 0, hs, hs, 0.0, self.u(0.8, 1.2), _r(self.rng, "wall"))],
                              self.hw + 0.5, THIN, allow=(FREE, SIDEWALK))
-        if self.rng.random() < 0.7:  # parked cars along the kerb
+        if self.rng.random() < 0.8:  # parked cars along the kerb
             s = s0 + self.u(3, 6)
             dense = self.u(0.6, 0.95)
             while s < s1 - 3:
