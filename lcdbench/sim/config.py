@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 #: Bumped whenever a change alters simulated scans or poses (part of every sim identity()).
-SIM_VERSION = "sim-7"
+SIM_VERSION = "sim-8"
 
 #: Root of every random stream of the simulator (world, route, speed, per-frame noise).
 SEED_ROOT = 20180611
@@ -56,7 +56,7 @@ class SensorConfig:
     max_range_m: float = 120.0
     min_range_m: float = 2.0
     mount_height_m: float = 1.73
-    range_noise_m: float = 0.02
+    range_noise_m: float = 0.02  # standard deviation (triangular distribution)
     dropout: float = 0.01  # probability that any return is lost
     snr_gain: float = 15.0  # return probability = 1 - exp(-gain * refl * cos(inc) * (50 m / r)^2)
     soft_range_m: float = 80.0  # and times 1 / (1 + (r / soft_range_m)^8): KITTI has ~nothing past 80 m

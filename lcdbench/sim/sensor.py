@@ -159,8 +159,12 @@ class LidarSim:
         o = pose[:3, 3].astype(np.float32)
         g = np.flatnonzero((out["geometry_ids"] == self.ground_id) & valid)
         refl[g] = self._ground_refl(o[0] + d_world[g, 0] * t[g], o[1] + d_world[g, 1] * t[g])
-        noise = rng.standard_normal(n, dtype=np.float32)
-        uni = rng.random(2 * n, dtype=np.float32)  # dropout draws, then intensity noise draws
+        # One batch of uniforms: range noise (triangular: u1 + u2 - 1, sd 1/sqrt(6)), dropout,
+        # intensity noise.
+        uni = rng.random(4 * n, dtype=np.float32)
+        noise = uni[:n] + uni[n:2 * n]
+        noise -= f32(1.0)
+        noise *= f32(6**0.5)
         r = t + noise * f32(sen.range_noise_m)
         inv = f32(50.0) / r
         snr = refl * cos * inv * inv
@@ -176,7 +180,8 @@ class LidarSim:
         if len(fac):
             hx = o[0] + d_world[fac, 0] * t[fac]
             hy = o[1] + d_world[fac, 1] * t[fac]
-            hz = o[2] + d_world[fac, 2] * t[fac] - self.world.ground_z(hx, hy).astype(np.float32)
+            gx, gy, gc = (f32(v) for v in self.world.plane)
+            hz = o[2] + d_world[fac, 2] * t[fac] - (gx * hx + gy * hy + gc)
             ax = self.tri_axis[prim[fac]]
             along = hx * ax[:, 0] + hy * ax[:, 1]
             fz = np.mod(hz * f32(1.0 / sen.floor_m), f32(1.0))
@@ -184,11 +189,11 @@ class LidarSim:
             glass = (fz > 0.35) & (fz < 0.85) & (fu > 0.2) & (fu < 0.8) & (hz > 1.0)
             p_keep[fac[glass]] *= f32(sen.glass_keep)
             refl[fac[glass]] *= f32(0.3)
-        keep = valid & (uni[:n] < p_keep)
+        keep = valid & (uni[2 * n:3 * n] < p_keep)
         x = r * f32(1 / 45.0)
         inten = refl * (f32(0.75) + f32(0.25) * cos) / (f32(1.0) + x * x * x)
         # Uniform noise of the configured standard deviation (sqrt(12) * sd wide).
-        inten *= f32(1.0) + (uni[n:] - f32(0.5)) * f32(sen.intensity_noise * 12**0.5)
+        inten *= f32(1.0) + (uni[3 * n:] - f32(0.5)) * f32(sen.intensity_noise * 12**0.5)
         inten -= f32(sen.intensity_offset)
         pts = self._dirs4 * r[:, None]
         q = np.clip(inten, 0.0, 0.99)
@@ -196,7 +201,7 @@ class LidarSim:
         np.rint(q, out=q)
         q /= f32(100)  # KITTI stores reflectance in steps of 0.01
         pts[:, 3] = q
-        return pts[keep]
+        return pts.compress(keep, axis=0)  # (much faster than pts[keep])
 
     def _ground_refl(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         h, w = self.world.refl_map.shape
