@@ -112,6 +112,7 @@ class LidarSim:
         self.ground_id = self.scene.add_triangles(o3d.core.Tensor(gv), o3d.core.Tensor(gt))
         self.n_triangles = len(t)
         self.dirs = beam_directions(sensor)
+        self._dx, self._dy, self._dz = (np.ascontiguousarray(self.dirs[:, k]) for k in range(3))
         self._dirs4 = np.zeros((len(self.dirs), 4), dtype=np.float32)
         self._dirs4[:, :3] = self.dirs
         # Attributes by primitive id; the last entry serves rays that hit nothing (or the ground).
@@ -128,7 +129,11 @@ class LidarSim:
         rot = pose[:3, :3].astype(np.float32)
         rays = np.empty((len(self.dirs), 6), dtype=np.float32)
         rays[:, :3] = pose[:3, 3].astype(np.float32)
-        rays[:, 3:] = self.dirs @ rot.T  # (a strided matmul output is 100x slower)
+        # Rotate without BLAS: a BLAS call leaves its worker threads spinning, and they starve
+        # Embree's threads (casts measured 3x slower right after a numpy matmul).
+        dx, dy, dz = self._dx, self._dy, self._dz
+        for k in range(3):
+            rays[:, 3 + k] = dx * rot[k, 0] + dy * rot[k, 1] + dz * rot[k, 2]
         out = self.scene.cast_rays(self._o3c.Tensor.from_numpy(rays))
         res = {k: out[k].numpy() for k in ("t_hit", "geometry_ids", "primitive_ids", "primitive_normals")}
         res["rays"] = rays
