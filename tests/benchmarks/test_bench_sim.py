@@ -1,5 +1,5 @@
-"""Simulator benchmarks: ms per simulated HDL-64E scan (target <= 30 ms, DESIGN.md) and the
-ray cast alone; the world is built before timing starts."""
+"""Simulator benchmarks: ms per simulated HDL-64E scan (target <= 30 ms, DESIGN.md), the same
+after a numpy matmul (as in a mapping loop), the ray cast alone, and the world build."""
 
 from __future__ import annotations
 
@@ -21,6 +21,24 @@ def test_sim_scan(benchmark, seq: SimSequence) -> None:
     frames = itertools.cycle(range(0, len(seq), 7))
     pts = benchmark(lambda: seq.points(next(frames)))
     assert pts.shape[1] == 4 and len(pts) > 50_000
+
+
+def test_sim_scan_after_numpy_matmul(benchmark, seq: SimSequence) -> None:
+    """A scan read the way a mapper reads it: a numpy matmul on the previous scan first.
+    OpenBLAS worker threads keep spinning after a matmul and slow the ray cast down unless
+    BLAS is limited to one thread (threadpoolctl / OPENBLAS_NUM_THREADS=1)."""
+    import numpy as np
+
+    frames = itertools.cycle(range(0, len(seq), 7))
+    rot = np.eye(3, dtype=np.float32)
+
+    def step():
+        pts = seq.points(next(frames))
+        pts[:, :3] @ rot
+        return pts
+
+    pts = benchmark(step)
+    assert len(pts) > 50_000
 
 
 def test_sim_raycast_only(benchmark, seq: SimSequence) -> None:
