@@ -18,7 +18,7 @@ from . import defaults, registry
 from .descriptor import Descriptor
 from .errors import ConfigError
 from .hashing import digest
-from .frames import HeadSequence, Sequence, TimedSequence, pose_xy_yaw
+from .frames import HeadSequence, Sequence, pose_xy_yaw
 from .maps import MapBatch
 from .protocol import Protocol
 from .result import Result
@@ -91,6 +91,7 @@ class _SequenceOutcome:
     metrics: dict[str, Any]
     n_frames: int
     scan_s: float
+    sets_in_pass: int
     mapping_s: float
     describe_s: float
     n_described: int
@@ -109,12 +110,12 @@ def _run_sequence(
     viewpoints = {"ref": xy_yaw}
     if protocol.is_noisy:
         viewpoints["query"] = protocol.query_viewpoints(xy_yaw, seq.id)
-    timed = TimedSequence(seq)
-    t0 = time.perf_counter()
-    maps = extract_maps(timed, viewpoints, descriptor.map_spec, descriptor.inputs, config.mapper_conf or None)
-    # Reading or simulating scans is not mapping: it is timed apart.
-    mapping_s = time.perf_counter() - t0 - timed.read_s
+    maps = extract_maps(seq, viewpoints, descriptor.map_spec, descriptor.inputs, config.mapper_conf or None)
     from_cache = all(bool(m.extra.get("from_cache", False)) for m in maps.values())
+    # The pass that built the maps recorded its cost (scan reading apart), also for cached maps.
+    mapping_s = max(float(m.extra.get("mapping_s", np.nan)) for m in maps.values())
+    scan_s = max(float(m.extra.get("scan_s", np.nan)) for m in maps.values())
+    sets_in_pass = max(int(m.extra.get("sets_in_pass", 0)) for m in maps.values())
 
     t0 = time.perf_counter()
     f_ref = describe_all(descriptor, maps["ref"])
@@ -142,7 +143,7 @@ def _run_sequence(
         "true_xy_yaw": xy_yaw,
     }
     metrics = lcd_metrics(matches.score, correct, has_true)
-    return _SequenceOutcome(arrays, metrics, n, timed.read_s, mapping_s, describe_s, n_described, matching_s, from_cache)
+    return _SequenceOutcome(arrays, metrics, n, scan_s, sets_in_pass, mapping_s, describe_s, n_described, matching_s, from_cache)
 
 
 def run(config: RunConfig, out_dir: str | Path | None = None, command: str | None = None) -> Result:
@@ -180,6 +181,7 @@ def run(config: RunConfig, out_dir: str | Path | None = None, command: str | Non
         / max(1, sum(o.n_described for o in outcomes.values())),
         "matching_ms_total": 1e3 * sum(o.matching_s for o in outcomes.values()),
         "maps_from_cache": all(o.maps_from_cache for o in outcomes.values()),
+        "viewpoint_sets_per_mapping_pass": max(o.sets_in_pass for o in outcomes.values()),
     }
     info = Result.make_info(
         descriptor=config.descriptor,

@@ -70,6 +70,9 @@ def test_cli_run_and_warm_cache(tmp_path: Path) -> None:
     second = Result.load(tmp_path / "b", arrays=False)
     assert second.timings["maps_from_cache"] is True
     assert second.metrics == first.metrics
+    # cached maps report what building them cost, not what loading them cost
+    assert second.timings["mapping_ms_per_frame"] == pytest.approx(first.timings["mapping_ms_per_frame"])
+    assert first.timings["mapping_ms_per_frame"] > 0 and first.timings["scan_ms_per_frame"] > 0
 
 
 def test_unknown_sequence(tmp_path: Path) -> None:

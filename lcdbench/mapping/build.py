@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..errors import ConfigError
-from ..frames import Sequence
+from ..frames import Sequence, TimedSequence
 from ..maps import INPUTS, MapBatch, MapSpec
 from ..progress import progress
+from ..storage import atomic_write_json
 from .cache import ViewMaps, entry_key, entry_meta, load_entry, maps_dir, save_entry
 from .extract import cut_view
 from .localmap import LocalMapper, resolve_conf
@@ -59,6 +62,7 @@ def extract_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spec: Ma
     paths = {name: maps_dir() / f"{entry_key(m)}.npz" for name, m in metas.items()}
 
     stored: dict[str, ViewMaps] = {}
+    timings_of: dict[str, dict[str, Any]] = {}
     if cache:
         for name in vps:
             hit = load_entry(paths[name], metas[name], spec, vps[name], inputs)
@@ -66,27 +70,46 @@ def extract_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spec: Ma
                 stored[name] = hit
     hits = set(stored)
     todo = {name: vps[name] for name in vps if name not in stored}
-    build_s = 0.0
     if todo:
         log.info("building local maps of sequence %s for %s", sequence.id, sorted(todo))
+        timed = TimedSequence(sequence)
         t0 = time.perf_counter()
-        built = build_view_maps(sequence, todo, spec, conf)
-        build_s = time.perf_counter() - t0
+        built = build_view_maps(timed, todo, spec, conf)
+        timing = {"mapping_s": time.perf_counter() - t0 - timed.read_s, "scan_s": timed.read_s,
+                  "sets_in_pass": len(todo), "frames": n}
         for name, maps in built.items():
             stored[name] = maps
             if cache:
                 try:
                     save_entry(paths[name], metas[name], maps)
+                    _save_timing(paths[name], timing)
                 except OSError as e:
                     log.warning("could not write map cache entry %s (%s); continuing without it", paths[name], e)
+            timings_of[name] = timing
     out = {}
     for name in vps:
         batch = stored[name].to_batch(inputs, spec, conf["resolution_m"])
         batch.extra["from_cache"] = name in hits
-        if name not in hits:
-            batch.extra["mapping_s"] = build_s
+        batch.extra.update(timings_of.get(name) or _load_timing(paths[name]))
         out[name] = batch
     return out
+
+
+def _timing_path(entry: Path) -> Path:
+    return entry.with_name(entry.stem + ".timing.json")
+
+
+def _save_timing(entry: Path, timing: dict[str, Any]) -> None:
+    """Keep how long the pass that built an entry took, so cached maps report real mapping cost."""
+    atomic_write_json(_timing_path(entry), timing)
+
+
+def _load_timing(entry: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(_timing_path(entry).read_text())
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
 
 
 def cached_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spec: MapSpec,
