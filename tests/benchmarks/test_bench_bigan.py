@@ -69,7 +69,8 @@ def test_bench_inference(benchmark, weight_files, maps, threads, name):
     desc.describe(maps.select(slice(0, 2)))  # load weights outside the timing
     feats = benchmark(desc.describe, maps)
     assert feats.shape == (BATCH, 1024 if name.startswith("mix") else 512)
-    benchmark.extra_info["ms_per_frame"] = benchmark.stats.stats.mean * 1000 / BATCH
+    if benchmark.stats is not None:  # None under --benchmark-disable
+        benchmark.extra_info["ms_per_frame"] = benchmark.stats.stats.mean * 1000 / BATCH
 
 
 @pytest.mark.parametrize("kind", ["2d", "3d"])

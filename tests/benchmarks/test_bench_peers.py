@@ -67,7 +67,8 @@ def test_bench_describe_maps(benchmark, map_batch: MapBatch, name: str) -> None:
     assert feats.shape[0] == FRAMES and np.isfinite(feats).all()
     n = len(map_batch)
     benchmark.extra_info["points_per_frame"] = int(len(map_batch.points) / n)
-    benchmark.extra_info["ms_per_frame"] = benchmark.stats.stats.mean * 1000 / n
+    if benchmark.stats is not None:  # None under --benchmark-disable
+        benchmark.extra_info["ms_per_frame"] = benchmark.stats.stats.mean * 1000 / n
 
 
 @pytest.mark.parametrize("name", sorted(DESCRIPTORS))
@@ -77,7 +78,8 @@ def test_bench_describe_kitti_scans(benchmark, kitti_batch: MapBatch, name: str)
     feats = benchmark(desc.describe, kitti_batch)
     n = len(kitti_batch)
     assert feats.shape[0] == n
-    benchmark.extra_info["ms_per_frame"] = benchmark.stats.stats.mean * 1000 / n
+    if benchmark.stats is not None:  # None under --benchmark-disable
+        benchmark.extra_info["ms_per_frame"] = benchmark.stats.stats.mean * 1000 / n
 
 
 @pytest.mark.parametrize("candidates", [0, 10], ids=["all-pairs", "ring-key-10"])
