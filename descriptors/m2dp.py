@@ -26,11 +26,11 @@ whose halves are unit vectors). The distance is the default squared Euclidean.
 
 from __future__ import annotations
 
-import contextlib
 from typing import Any, ClassVar
 
 import numpy as np
 
+from lcdbench.threads import one_blas_thread
 from lcdbench.descriptor import Descriptor
 from lcdbench.errors import ConfigError
 from lcdbench.maps import MapBatch
@@ -123,21 +123,10 @@ class M2DP(Descriptor):
 
     def _describe(self, maps: MapBatch) -> np.ndarray:
         out = np.zeros((len(maps), self.dim), np.float32)
-        with _one_blas_thread():
+        with one_blas_thread():
             for k in range(len(maps)):
                 out[k] = self.signature(maps.frame_points(k))
         return out
-
-
-def _one_blas_thread() -> contextlib.AbstractContextManager:
-    """BLAS on one thread: the per-frame products here are tiny, and a threaded BLAS on a busy
-    machine made them 5x slower (measured on 2 shared cores). threadpoolctl comes with
-    scikit-learn; without it, nothing changes."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
-        return contextlib.nullcontext()
-    return threadpool_limits(limits=1, user_api="blas")
 
 
 def _principal_frame(p: np.ndarray) -> np.ndarray:

@@ -21,6 +21,7 @@ from .maps import INPUTS, MapSpec
 from .pipeline import RunConfig, dataset_tag, run, run_name
 from .protocol import Protocol
 from .result import Result
+from .threads import one_blas_thread
 
 log = logging.getLogger(__name__)
 
@@ -133,7 +134,8 @@ def run_map_task(task: MapTask) -> str:
     for p in task.protocols:
         if p.is_noisy:
             viewpoints[f"{p.name}@{p.seed}"] = p.query_viewpoints(xy_yaw, seq.id)
-    extract_maps(seq, viewpoints, task.spec, INPUTS)
+    with one_blas_thread():
+        extract_maps(seq, viewpoints, task.spec, INPUTS)
     return task.label
 
 

@@ -22,6 +22,7 @@ from .frames import HeadSequence, Sequence, pose_xy_yaw
 from .maps import MapBatch
 from .protocol import Protocol
 from .result import Result
+from .threads import one_blas_thread
 
 log = logging.getLogger(__name__)
 
@@ -110,7 +111,8 @@ def _run_sequence(
     viewpoints = {"ref": xy_yaw}
     if protocol.is_noisy:
         viewpoints["query"] = protocol.query_viewpoints(xy_yaw, seq.id)
-    maps = extract_maps(seq, viewpoints, descriptor.map_spec, descriptor.inputs, config.mapper_conf or None)
+    with one_blas_thread():
+        maps = extract_maps(seq, viewpoints, descriptor.map_spec, descriptor.inputs, config.mapper_conf or None)
     from_cache = all(bool(m.extra.get("from_cache", False)) for m in maps.values())
     # The pass that built the maps recorded its cost (scan reading apart), also for cached maps.
     mapping_s = max(float(m.extra.get("mapping_s", np.nan)) for m in maps.values())

@@ -1,0 +1,20 @@
+"""Thread limits for stages that lose from a threaded BLAS."""
+
+from __future__ import annotations
+
+import contextlib
+
+
+def one_blas_thread() -> contextlib.AbstractContextManager:
+    """BLAS on one thread for the enclosed block.
+
+    Measured on 2 shared cores: after a numpy matmul, OpenBLAS's spinning worker threads made the
+    next Open3D ray cast about 1.7x slower (36 -> 61 ms per simulated scan), and tiny per-frame
+    products (M2DP) ran 5x slower threaded. threadpoolctl comes with scikit-learn; without it,
+    nothing changes.
+    """
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
