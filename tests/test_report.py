@@ -83,3 +83,10 @@ def test_no_results_is_one_line_error(tmp_path: Path) -> None:
 
 def test_loads_every_golden_run() -> None:
     assert len(load_runs([GOLDEN_RUNS])) == 8
+
+
+def test_notes_and_command_are_included(tmp_path: Path) -> None:
+    text = make_report([GOLDEN_RUNS], tmp_path / "r.md", figures=False, notes="Mix wins here.\n",
+                       command="lcdbench report x -o r.md").read_text()
+    assert "## Discussion\n\nMix wins here." in text
+    assert "lcdbench report x -o r.md" in text

@@ -48,13 +48,18 @@ def _sample_figures(ctx: click.Context, sequence: str, frames: str):
               help="Also draw sample maps (Fig. 1) and BiGAN reconstructions (Fig. 8); needs the dataset.")
 @click.option("--sample-sequence", default="00", show_default=True, help="Sequence of the sample figures.")
 @click.option("--sample-frames", default="100,400,700", show_default=True, help="Frames of the sample-map figure.")
+@click.option("--notes", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="A markdown file with your discussion, placed after the header.")
 @click.pass_context
 def command(ctx: click.Context, results: tuple[str, ...], output: str, fmt: str, figures: bool, samples: bool,
-            sample_sequence: str, sample_frames: str) -> None:
+            sample_sequence: str, sample_frames: str, notes: str | None) -> None:
     """Tables (recall at 100% precision in both conventions, ROC AUC, max F1, AP, timings),
     mean ± std over noise seeds, and figures, from RESULTS (run folders or folders of runs)."""
     from ..reporting import make_report
+    from . import INVOCATION
 
     extra = _sample_figures(ctx, sample_sequence, sample_frames) if (samples and figures) else None
-    path = make_report(list(results), output, fmt=fmt, figures=figures, sample_figures=extra)
+    text = Path(notes).read_text() if notes else None
+    path = make_report(list(results), output, fmt=fmt, figures=figures, sample_figures=extra, notes=text,
+                       command=INVOCATION)
     click.echo(f"wrote {path}")

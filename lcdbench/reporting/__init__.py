@@ -16,8 +16,11 @@ SampleFigure = Callable[[Path, list], list[tuple[str, str]]]
 
 
 def make_report(paths: list[str | Path], output: str | Path, fmt: str = "md", figures: bool = True,
-                sample_figures: list[SampleFigure] | None = None) -> Path:
-    """Write the report of every run under `paths` to `output`; figures go beside it."""
+                sample_figures: list[SampleFigure] | None = None, notes: str | None = None,
+                command: str | None = None) -> Path:
+    """Write the report of every run under `paths` to `output`; figures go beside it.
+    `notes` (markdown) is placed after the header as the author's discussion; `command` is the
+    report command itself, listed with the commands that made the runs."""
     output = Path(output)
     runs = load_runs(paths)
     agg = aggregate(long_table(runs))
@@ -38,6 +41,6 @@ def make_report(paths: list[str | Path], output: str | Path, fmt: str = "md", fi
         made += auc_bars(agg, output.parent, simulated)
         for fn in sample_figures or []:
             made += fn(output.parent, runs)
-    atomic_write_bytes(output, render(runs, agg, made).encode())
+    atomic_write_bytes(output, render(runs, agg, made, notes=notes, report_command=command).encode())
     log.info("wrote %s with %d figures", output, len(made))
     return output

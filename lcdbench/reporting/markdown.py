@@ -68,7 +68,7 @@ def _machine(info: dict[str, Any]) -> str:
     return f"{m.get('node', '?')} ({m.get('machine', '?')}, {m.get('cpu_count', '?')} CPUs, Python {m.get('python', '?')})"
 
 
-def header(runs: list[Result]) -> list[str]:
+def header(runs: list[Result], report_command: str | None = None) -> list[str]:
     """Title, SIMULATED notice, provenance table, commands and mixing warnings."""
     infos = [r.info for r in runs]
     simulated = any(i.get("simulated") for i in infos)
@@ -97,6 +97,8 @@ def header(runs: list[Result]) -> list[str]:
     ]
     out += [_md_table(["", ""], rows), ""]
     commands = [c for c in _unique(runs, lambda r: r.info.get("command")) if c]
+    if report_command:
+        commands.append(report_command)
     if commands:
         out += ["Commands that produced these runs:", "", "```", *commands, "```", ""]
     warnings = []
@@ -114,12 +116,16 @@ def header(runs: list[Result]) -> list[str]:
     return out
 
 
-def render(runs: list[Result], agg, figures: list[tuple[str, str]]) -> str:
-    """The whole markdown report; `figures` are (caption, relative path) pairs."""
+def render(runs: list[Result], agg, figures: list[tuple[str, str]], notes: str | None = None,
+           report_command: str | None = None) -> str:
+    """The whole markdown report; `figures` are (caption, relative path) pairs, `notes` the
+    author's discussion placed after the header."""
     descs = _order(list(dict.fromkeys(agg["descriptor"])), DESCRIPTOR_ORDER)
     n_seeds = int(agg["n_seeds"].max()) if len(agg) else 0
     seeds_note = f"mean ± std over {n_seeds} noise seeds" if n_seeds > 1 else "one noise seed"
-    out = header(runs)
+    out = header(runs, report_command)
+    if notes:
+        out += ["## Discussion", "", notes.strip(), ""]
     sim = any(r.info.get("simulated") for r in runs)
     ours = "ours (SIMULATED)" if sim else "ours"
 
