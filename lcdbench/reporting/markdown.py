@@ -149,7 +149,8 @@ def render(runs: list[Result], agg, figures: list[tuple[str, str]], notes: str |
     if paper:
         out += [f"The paper's Table III, for comparison ({paper_reference.SOURCE}), ms per frame:", "", paper, ""]
     out += section("Mapping time, ms per frame", "mapping_ms_per_frame", 1, 2,
-                   "Local map update plus viewpoint extraction, as recorded when the maps were computed")
+                   "Local map update plus viewpoint extraction, scan simulation or reading excluded, as recorded by "
+                   "the pass that built the maps (a bench builds every viewpoint set of a sequence in one pass)")
     out += section("Matching time, ms per run", "matching_ms_total", 1, 0,
                    "Distance matrix plus matcher, all sequences of a run")
     if figures:
