@@ -14,9 +14,17 @@ DESCRIPTOR_ORDER = ("sad", "2d", "3d", "mix", "mix-async", "scancontext", "m2dp"
 _PROTOCOL_ORDER = (*PAPER_PROTOCOLS, "T0_R0", "revisit")
 
 
+def _sort_key(name: str) -> tuple:
+    from ..protocol import parse_protocol_name
+
+    p = parse_protocol_name(name)
+    # other T{t}_R{r} protocols by heading noise, then translation; everything else by name
+    return (0, p.heading_rad, p.translation_m, name) if p is not None and p.mode == "viewpoint" else (1, 0, 0, name)
+
+
 def _order(values: list[str], preferred: tuple[str, ...]) -> list[str]:
     first = [v for v in preferred if v in values]
-    return first + sorted(v for v in values if v not in preferred)
+    return first + sorted((v for v in values if v not in preferred), key=_sort_key)
 
 
 def _cell(mean: float, std: float, n: int, scale: float, digits: int) -> str:
