@@ -1,0 +1,37 @@
+"""Smoke tests of commands not exercised elsewhere through the CLI: show maps, bench (local)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from click.testing import CliRunner
+
+from lcdbench.cli import cli
+
+
+def test_show_maps(tmp_path: Path) -> None:
+    out = tmp_path / "maps.png"
+    res = CliRunner().invoke(cli, ["show", "maps", "--dataset", "sim:frames=30", "--sequence", "00",
+                                   "--frames", "0,15,29", "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    assert out.stat().st_size > 10_000 and out.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_show_maps_bad_frames(tmp_path: Path) -> None:
+    res = CliRunner().invoke(cli, ["show", "maps", "--dataset", "sim:frames=30", "--frames", "0,99",
+                                   "-o", str(tmp_path / "m.png")])
+    assert res.exit_code == 2 and "out of range" in res.output
+
+
+def test_bench_local_and_resume(tmp_path: Path) -> None:
+    args = ["bench", "--descriptors", "sad", "--protocols", "T0_R0,T1_R0.1", "--seeds", "1", "-s", "00",
+            "-n", "30", "-m", "nearest", "-o", str(tmp_path)]
+    res = CliRunner().invoke(cli, args)
+    assert res.exit_code == 0, res.output
+    assert "2 cells: 0 finished before, 2 run now, 0 failed" in res.output
+    runs = sorted((tmp_path / "sim").iterdir())
+    assert [r.name for r in runs] == ["sad__T0_R0__nearest__seed0", "sad__T1_R0.1__nearest__seed0"]
+    assert json.loads((runs[0] / "result.json").read_text())["metrics"]["recall_at_100p"]["paper"] == 1.0
+    res = CliRunner().invoke(cli, args)
+    assert res.exit_code == 0 and "2 finished before, 0 run now" in res.output
