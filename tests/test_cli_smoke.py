@@ -35,3 +35,19 @@ def test_bench_local_and_resume(tmp_path: Path) -> None:
     assert json.loads((runs[0] / "result.json").read_text())["metrics"]["recall_at_100p"]["paper"] == 1.0
     res = CliRunner().invoke(cli, args)
     assert res.exit_code == 0 and "2 finished before, 0 run now" in res.output
+
+
+def test_run_on_kitti_layout_and_truncated_scan(tmp_path: Path) -> None:
+    runner = CliRunner()
+    res = runner.invoke(cli, ["simulate", "--sequence", "09", "--frames", "12", "--out", str(tmp_path / "k")])
+    assert res.exit_code == 0, res.output
+    args = ["run", "-d", "sad", "-p", "T0_R0", "--dataset", f"kitti:{tmp_path / 'k'}", "-s", "09", "-m", "nearest"]
+    res = runner.invoke(cli, [*args, "-o", str(tmp_path / "ok")])
+    assert res.exit_code == 0, res.output
+    bad = tmp_path / "k" / "sequences" / "09" / "velodyne" / "000007.bin"
+    bad.write_bytes(bad.read_bytes()[:-5])
+    res = runner.invoke(cli, [*args, "-o", str(tmp_path / "bad")])
+    assert res.exit_code == 2
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "000007.bin" in lines[0] and "16" in lines[0], res.output
+    assert (tmp_path / "ok" / "result.json").exists() and not (tmp_path / "bad" / "result.json").exists()
