@@ -46,7 +46,7 @@ class Matcher(ABC):
 
     @abstractmethod
     def _match(self, dist: np.ndarray, allowed: np.ndarray | None) -> Matches:
-        """Match every query row of `dist` (n_query, n_ref), lower = more similar."""
+        """Match every query row of `dist` (n_query, n_ref, neither 0, no NaN), lower = more similar."""
 
     def match(self, dist: np.ndarray, allowed: np.ndarray | None = None) -> Matches:
         """Validated matches. `allowed` (n_query, n_ref) bool marks the candidate references
@@ -56,8 +56,12 @@ class Matcher(ABC):
             raise LcdError(f"distance matrix must be 2-D, got shape {dist.shape}")
         if allowed is not None and allowed.shape != dist.shape:
             raise LcdError(f"candidate mask shape {allowed.shape} != distance shape {dist.shape}")
-        m = self._match(dist, allowed)
         nq = dist.shape[0]
+        if dist.size == 0:
+            return Matches(np.full(nq, -1, dtype=np.int64), np.full(nq, -np.inf))
+        if np.isnan(dist).any():
+            raise LcdError(f"{self.name}: the distance matrix contains NaN")
+        m = self._match(dist, allowed)
         if m.pred_ref.shape != (nq,) or m.score.shape != (nq,):
             raise LcdError(f"matcher {self.name!r} returned wrong shapes")
         return Matches(m.pred_ref.astype(np.int64), m.score.astype(np.float64))

@@ -93,8 +93,6 @@ def load_parts(path: str | Path, parts: tuple[str, ...]) -> dict[str, Any]:
 
 
 def _half(sd: dict) -> dict:
-    import torch
-
     return {k: (v.detach().cpu().half() if v.is_floating_point() else v.detach().cpu()) for k, v in sd.items()}
 
 

@@ -8,34 +8,11 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ConfigError
-from ..frames import Sequence, pose_xy_yaw
+from ..frames import HeadSequence, Sequence, pose_xy_yaw
 from ..maps import MapBatch, MapSpec
 from .build import cached_maps, extract_maps
 
 log = logging.getLogger(__name__)
-
-
-class SequencePrefix(Sequence):
-    """The first k frames of a sequence. Mapping is causal, so their maps equal those of the
-    full sequence's first k frames."""
-
-    def __init__(self, base: Sequence, k: int) -> None:
-        self.base, self.k = base, int(k)
-        self.id = base.id
-
-    @property
-    def poses(self) -> np.ndarray:
-        return self.base.poses[: self.k]
-
-    @property
-    def times(self) -> np.ndarray:
-        return self.base.times[: self.k]
-
-    def points(self, i: int) -> np.ndarray:
-        return self.base.points(i)
-
-    def identity(self) -> str:
-        return f"{self.base.identity()}|frames[0:{self.k}]"
 
 
 def maps_at_frames(sequence: Sequence, frames: list[int], spec: MapSpec = MapSpec(),
@@ -50,7 +27,7 @@ def maps_at_frames(sequence: Sequence, frames: list[int], spec: MapSpec = MapSpe
     full = cached_maps(sequence, {"ref": pose_xy_yaw(sequence.poses)}, spec, inputs, mapper_conf)
     if full is not None:
         return full["ref"].select(np.array(frames))
-    prefix = SequencePrefix(sequence, max(frames) + 1)
+    prefix = HeadSequence(sequence, max(frames) + 1)
     maps = extract_maps(prefix, {"ref": pose_xy_yaw(prefix.poses)}, spec, inputs, mapper_conf)["ref"]
     return maps.select(np.array(frames))
 

@@ -44,10 +44,6 @@ class Nearest(Matcher):
         nq, nr = dist.shape
         pred = np.full(nq, -1, dtype=np.int64)
         score = np.full(nq, -np.inf)
-        if nq == 0 or nr == 0:
-            return Matches(pred, score)
-        if np.isnan(dist).any():
-            raise LcdError("nearest: the distance matrix contains NaN")
         d = dist.astype(np.float64)  # a copy: masked entries are overwritten below
         if allowed is not None:
             allowed = np.asarray(allowed, dtype=bool)

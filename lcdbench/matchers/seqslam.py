@@ -322,10 +322,8 @@ class SeqSLAM(Matcher):
         nq, nr = dist.shape
         pred = np.full(nq, -1, dtype=np.int64)
         score = np.full(nq, -np.inf)
-        if nq == 0 or nr == 0:
-            return Matches(pred, score)
         if not np.isfinite(dist).all():
-            raise LcdError("seqslam: the distance matrix contains NaN or infinite values")
+            raise LcdError("seqslam: the distance matrix contains infinite values")
         if allowed is not None:
             allowed = np.asarray(allowed, dtype=bool)
             present = allowed.any(axis=1)
