@@ -60,6 +60,15 @@ class MapBatch:
             return int(self.points_offsets.shape[0] - 1)
         return 0
 
+    @classmethod
+    def from_clouds(cls, *clouds: np.ndarray) -> "MapBatch":
+        """A batch holding only the points input, one (m_k, >=3) cloud per frame (extra columns
+        such as intensity are dropped)."""
+        sizes = [len(c) for c in clouds]
+        parts = [np.asarray(c, np.float32)[:, :3] for c in clouds]
+        return cls(points=np.concatenate(parts) if parts else np.zeros((0, 3), np.float32),
+                   points_offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64))
+
     def frame_points(self, k: int) -> np.ndarray:
         """Points of frame k, (m_k, 3) float32."""
         if self.points is None or self.points_offsets is None:

@@ -16,13 +16,7 @@ from lcdbench.errors import ConfigError
 from lcdbench.maps import MapBatch
 
 
-def batch(*clouds: np.ndarray) -> MapBatch:
-    """A MapBatch holding only the points input."""
-    sizes = [len(c) for c in clouds]
-    return MapBatch(
-        points=np.concatenate([np.asarray(c, np.float32)[:, :3] for c in clouds]),
-        points_offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
-    )
+batch = MapBatch.from_clouds
 
 
 def scene(seed: int, n: int = 4000) -> np.ndarray:

@@ -62,3 +62,4 @@ def test_nan_metrics_are_standard_json(tmp_path: Path) -> None:
     r.save(tmp_path / "run")
     data = json.loads((tmp_path / "run" / RESULT_FILE).read_text(), parse_constant=lambda c: pytest.fail(c))
     assert data["metrics"] == {"roc_auc": None, "recall_at_100p": {"paper": None, "strict": 0.5}}
+

@@ -22,10 +22,7 @@ DESCRIPTORS = {"scancontext": ScanContext, "m2dp": M2DP}
 
 
 def _batch(clouds: list[np.ndarray]) -> MapBatch:
-    return MapBatch(
-        points=np.concatenate(clouds).astype(np.float32),
-        points_offsets=np.concatenate([[0], np.cumsum([len(c) for c in clouds])]).astype(np.int64),
-    )
+    return MapBatch.from_clouds(*clouds)
 
 
 def _map_frame(seed: int, res: float = 0.5, radius: float = 30.0) -> np.ndarray:
