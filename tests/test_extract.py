@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from lcdbench.errors import ConfigError
-from lcdbench.frames import Sequence
 from lcdbench.mapping import extract_maps
 from lcdbench.maps import MapSpec
+from worlds import WorldSequence, translations
 
 SPEC = MapSpec()  # 32 x 32 x 16 voxels over +-30 m, -3..5 m; 64 x 64 top view
 ALL = ("top_view", "voxels", "points")
@@ -19,31 +19,11 @@ def wall(x: float, y=(-3.0, 3.0), z=(-1.0, 2.0), step: float = 0.1) -> np.ndarra
     return np.stack([np.full(yy.size, x), yy.ravel(), zz.ravel()], 1)
 
 
-class WallSequence(Sequence):
+class WallSequence(WorldSequence):
     """Frames at given sensor positions (facing +x) that all see the same world points."""
 
     def __init__(self, world: np.ndarray, positions: list[tuple[float, float, float]]) -> None:
-        self.id = "wall"
-        self.world = world
-        self._poses = np.repeat(np.eye(4)[None], len(positions), 0)
-        self._poses[:, :3, 3] = positions
-        self.reads = 0
-
-    @property
-    def poses(self) -> np.ndarray:
-        return self._poses
-
-    @property
-    def times(self) -> np.ndarray:
-        return np.arange(len(self._poses), dtype=np.float64)
-
-    def points(self, i: int) -> np.ndarray:
-        self.reads += 1
-        p = self.world - self._poses[i, :3, 3]
-        return np.hstack([p, np.zeros((len(p), 1))]).astype(np.float32)
-
-    def identity(self) -> str:
-        return f"wall:{self.world.tobytes().hex()[:32]}:{self._poses.tobytes().hex()[:64]}"
+        super().__init__("wall", world, translations(positions))
 
 
 def occupied_voxels(vox: np.ndarray) -> np.ndarray:

@@ -14,16 +14,16 @@ from lcdbench.mapping import extract_maps
 from lcdbench.mapping.cache import maps_dir
 from lcdbench.maps import MapSpec
 from lcdbench.storage import atomic_savez
+from worlds import WorldSequence, translations
 
 SPEC = MapSpec()
 ALL = ("top_view", "voxels", "points")
 
 
-class BoxSequence(Sequence):
+class BoxSequence(WorldSequence):
     """A robot driving along x inside a box of walls (analytic scans, no simulator)."""
 
     def __init__(self, n: int = 4, tag: str = "a") -> None:
-        self.id = "box"
         self.tag = tag
         rng = np.random.default_rng(1)
         walls = []
@@ -32,24 +32,8 @@ class BoxSequence(Sequence):
         for y in (-8.0, 8.0):
             walls.append(np.column_stack([rng.uniform(-12, 15, 3000), np.full(3000, y), rng.uniform(-1.5, 3, 3000)]))
         walls.append(np.column_stack([rng.uniform(-12, 15, 6000), rng.uniform(-8, 8, 6000), np.full(6000, -1.6)]))
-        self.world = np.vstack(walls)
-        self._poses = np.repeat(np.eye(4)[None], n, 0)
-        self._poses[:, 0, 3] = np.arange(n) * 0.8
-        self._poses[:, 1, 3] = np.arange(n) * 0.1
-        self.reads = 0
-
-    @property
-    def poses(self) -> np.ndarray:
-        return self._poses
-
-    @property
-    def times(self) -> np.ndarray:
-        return np.arange(len(self._poses), dtype=np.float64)
-
-    def points(self, i: int) -> np.ndarray:
-        self.reads += 1
-        p = self.world - self._poses[i, :3, 3]
-        return np.hstack([p, np.zeros((len(p), 1))]).astype(np.float32)
+        positions = np.column_stack([np.arange(n) * 0.8, np.arange(n) * 0.1, np.zeros(n)])
+        super().__init__("box", np.vstack(walls), translations(positions))
 
     def identity(self) -> str:
         return f"box:{self.tag}:{len(self._poses)}"

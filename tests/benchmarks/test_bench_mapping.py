@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lcdbench.frames import Sequence
+from worlds import PosedSequence
 from lcdbench.mapping import LocalMapper, extract_maps
 from lcdbench.mapping.extract import cut_view
 from lcdbench.maps import MapSpec
@@ -105,21 +105,12 @@ def test_bench_pyoctomap_insert(benchmark, scan):
     benchmark.pedantic(insert, rounds=10, iterations=1, warmup_rounds=1)
 
 
-class _Repeat(Sequence):
+class _Repeat(PosedSequence):
     """n frames of one scan along the benchmark's trajectory."""
 
     def __init__(self, scan: np.ndarray, n: int) -> None:
-        self.id = "bench"
+        super().__init__("bench", np.stack([pose_of(k) for k in range(n)]))
         self.scan = scan
-        self._poses = np.stack([pose_of(k) for k in range(n)])
-
-    @property
-    def poses(self) -> np.ndarray:
-        return self._poses
-
-    @property
-    def times(self) -> np.ndarray:
-        return np.arange(len(self._poses), dtype=np.float64)
 
     def points(self, i: int) -> np.ndarray:
         return self.scan
