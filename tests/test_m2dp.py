@@ -14,21 +14,13 @@ from lcdbench.cli import cli
 from lcdbench.descriptors.m2dp import M2DP, _principal_frame
 from lcdbench.errors import ConfigError
 from lcdbench.maps import MapBatch
+from worlds import street_cloud
 
 
 batch = MapBatch.from_clouds
 
 
-def scene(seed: int, n: int = 4000) -> np.ndarray:
-    """Ground and a dozen boxes of random size around the sensor."""
-    rng = np.random.default_rng(seed)
-    g = rng.uniform(-40, 40, (n // 2, 2))
-    ground = np.c_[g, np.full(len(g), -1.7) + rng.normal(0, 0.05, len(g))]
-    boxes = []
-    for _ in range(12):
-        centre, half, top, m = rng.uniform(-40, 40, 2), rng.uniform(1, 6, 2), rng.uniform(0.5, 12), n // 24
-        boxes.append(np.c_[centre + rng.uniform(-half, half, (m, 2)), rng.uniform(-1.7, top - 1.7, m)])
-    return np.concatenate([ground, *boxes]).astype(np.float32)
+scene = street_cloud
 
 
 def reference_signature_matrix(data: np.ndarray) -> np.ndarray:

@@ -46,3 +46,15 @@ def translations(positions: np.ndarray) -> np.ndarray:
     poses = np.repeat(np.eye(4)[None], len(positions), 0)
     poses[:, :3, 3] = positions
     return poses
+
+
+def street_cloud(seed: int, n: int = 4000) -> np.ndarray:
+    """A small street-like cloud in the sensor frame: ground and a dozen boxes of random size."""
+    rng = np.random.default_rng(seed)
+    g = rng.uniform(-40, 40, (n // 2, 2))
+    ground = np.c_[g, np.full(len(g), -1.7) + rng.normal(0, 0.05, len(g))]
+    boxes = []
+    for _ in range(12):
+        centre, half, top, m = rng.uniform(-40, 40, 2), rng.uniform(1, 6, 2), rng.uniform(0.5, 12), n // 24
+        boxes.append(np.c_[centre + rng.uniform(-half, half, (m, 2)), rng.uniform(-1.7, top - 1.7, m)])
+    return np.concatenate([ground, *boxes]).astype(np.float32)
