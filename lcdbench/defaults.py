@@ -2,6 +2,9 @@
 
 DATASET = "sim"
 MATCHER = "seqslam"
+#: The matchers every bench cell runs under by default (issue 13: both in every table).
+BENCH_MATCHERS = "seqslam,nearest"
 RESULTS_DIR = "results"
 TRAIN_SEQUENCES = "01-08"
 SEED = 0
+HELDOUT_SEQUENCE = "09"

@@ -37,7 +37,7 @@ def test_reweighting_hand_checked():
     d2 = np.array([0.7, 0.5, 0.3])
     u = rw.unfamiliarity(d3, d2)
     np.testing.assert_allclose(u, [2 / 1.6, 1.0 / 0.5, 2 / 0.4])  # 1.25, 2, 5
-    w = rw.sample_weights(d3, d2)
+    w = rw.literal_weights(d3, d2)
     e = np.exp([1.25, 2.0, 5.0])
     np.testing.assert_allclose(w, e / e.sum())
     assert w.sum() == pytest.approx(1.0)
@@ -46,11 +46,42 @@ def test_reweighting_hand_checked():
 
 
 def test_reweighting_stays_finite_at_d_zero():
-    w = rw.sample_weights(np.array([1e-12, 0.0, 0.8]), np.array([1e-12, 0.5, 0.8]))
+    w = rw.literal_weights(np.array([1e-12, 0.0, 0.8]), np.array([1e-12, 0.5, 0.8]))
     assert np.isfinite(w).all()
     assert w.sum() == pytest.approx(1.0)
     assert w[0] == pytest.approx(1.0)  # D = 1e-12: U = 1e12 takes all the weight
     assert rw.effective_sample_size(np.full(4, 0.25)) == pytest.approx(4.0)
+
+
+def test_guarded_weights_raise_exactly_the_planted_unfamiliar_samples():
+    rng = np.random.default_rng(0)
+    n = 200
+    d3 = 0.7 + 0.05 * rng.random(n)
+    d2 = 0.7 + 0.05 * rng.random(n)
+    planted = np.array([3, 50, 120, 199])
+    d3[planted] = 0.1
+    d2[planted] = 0.2
+    w, t = rw.guarded_weights(d3, d2)
+    lw = w * n  # the per-sample loss weights, mean 1
+    assert lw.mean() == pytest.approx(1.0)
+    others = np.setdiff1d(np.arange(n), planted)
+    assert lw[planted].min() > 1.0 > lw[others].max()
+    assert lw[planted].min() > 2 * lw[others].max()
+    assert rw.effective_sample_size(w) >= rw.DEFAULT_ESS_MIN * n - 1e-6
+    # with D this far apart the literal softmax would be degenerate; the guard raised T
+    assert rw.effective_sample_size(rw.literal_weights(d3, d2)) < rw.DEFAULT_ESS_MIN * n
+    assert t > rw.DEFAULT_TEMPERATURE
+
+
+def test_guard_finds_the_smallest_sufficient_temperature():
+    rng = np.random.default_rng(1)
+    d = rng.random(500) ** 4
+    w, t = rw.guarded_weights(d, d, d_floor=1e-6, ess_min=0.5)
+    assert rw.effective_sample_size(w) == pytest.approx(250, rel=1e-3)
+    u = rw.unfamiliarity(d, d, 1e-6)
+    assert rw.effective_sample_size(rw.softmax_weights(u, t * 0.99)) < 250
+    w0, t0 = rw.guarded_weights(d, d, d_floor=1e-6, ess_min=0.0)  # guard off: temperature as given
+    assert t0 == 1.0 and np.allclose(w0, rw.softmax_weights(u))
 
 
 # -- training ---------------------------------------------------------------------------------
@@ -68,8 +99,10 @@ def test_losses_finite_and_moving(tmp_path):
     assert any(not torch.equal(before[k], after[k]) for k in before)
     assert tr.weights.sum() == pytest.approx(1.0)
     assert np.isfinite(tr.weights).all()
-    # the weights come from the recorded D of the last epoch
-    np.testing.assert_allclose(tr.weights, rw.sample_weights(tr.d_record["3d"], tr.d_record["2d"]))
+    # the weights come from D of every sample, recorded at the end of the last epoch
+    want, _ = rw.guarded_weights(tr.d_record["3d"], tr.d_record["2d"])
+    np.testing.assert_allclose(tr.weights, want)
+    assert rw.effective_sample_size(tr.weights) >= rw.DEFAULT_ESS_MIN * len(tr.weights) - 1e-6
     assert (tmp_path / "losses.csv").read_text().startswith("epoch,")
     assert (tmp_path / "losses.png").stat().st_size > 1000
 
@@ -94,6 +127,53 @@ def test_resume_matches_uninterrupted(tmp_path, descriptor):
     assert [r["2d_d_loss" if descriptor == "2d" else "3d_d_loss"] for r in full.history] == [
         r["2d_d_loss" if descriptor == "2d" else "3d_d_loss"] for r in resumed.history
     ]
+
+
+def test_ess_never_below_the_guard_in_a_toy_run(tmp_path):
+    data = _data(24, seed=4)
+    tr = Trainer(TrainConfig("mix", epochs=2, batch_size=8, seed=2), data, tmp_path)
+    hist = tr.fit()
+    for row in hist:
+        assert row["w_ess"] >= rw.DEFAULT_ESS_MIN * len(data) - 1e-6
+    # every sample's D is fresh: one eval pass over all of them at the end of the epoch
+    for k in ("2d", "3d"):
+        np.testing.assert_allclose(tr.d_record[k], tr.discriminate(k, data.array(k)))
+
+
+def test_literal_sampling_variant_still_available(tmp_path):
+    tr = Trainer(TrainConfig("mix", epochs=1, batch_size=8, seed=2, reweight="sample"), _data(16), tmp_path)
+    tr.fit()
+    np.testing.assert_allclose(tr.weights, rw.literal_weights(tr.d_record["3d"], tr.d_record["2d"]))
+
+
+def test_bce_objective_still_trains(tmp_path):
+    hist = Trainer(TrainConfig("2d", epochs=1, batch_size=4, objective="bce"), _data(8), tmp_path).fit()
+    assert np.isfinite(hist[0]["2d_d_loss"]) and "2d_cycle_loss" not in hist[0]
+
+
+def _bars(n: int, seed: int = 0) -> np.ndarray:
+    """Top views with one bright vertical bar each, at n different shifts."""
+    top = np.zeros((n, 64, 64), np.uint8)
+    for i, x in enumerate(np.linspace(4, 56, n).astype(int)):
+        top[i, 8:56, x : x + 4] = 255
+    return top
+
+
+def test_bigan_reconstructs_shifted_bars_better_than_their_mean(tmp_path, objective="ali"):
+    """The test that would have caught the collapse: 125 steps on shifted bars must reconstruct
+    them better than their mean image does, and each bar must retrieve itself."""
+    from lcdbench.descriptors.bigan.heldout import heldout_quality
+
+    top = _bars(40)
+    train_idx = np.arange(0, 40, 1)
+    vox = np.zeros((40, 32, 32, 16), bool)
+    data = TrainingSet(top_view=top[train_idx], voxels=vox[train_idx], data_hash="bars")
+    tr = Trainer(TrainConfig("2d", epochs=25, batch_size=8, seed=0, width=0.5, objective=objective), data, tmp_path)
+    tr.fit()
+    m = tr.models["2d"]
+    q = heldout_quality("2d", m.encoder, m.decoder, top, top)
+    assert q["recon_mae"] < 0.9 * q["mean_image_mae"], q
+    assert q["self_retrieval"] >= 0.5, q
 
 
 def test_resume_refuses_other_config(tmp_path):
@@ -212,10 +292,11 @@ def test_wrong_weights_raise_weights_error(tmp_path, exported):
 
 @pytest.mark.parametrize("name", ["2d", "3d", "mix"])
 def test_bundled_weights_fit(name):
+    from lcdbench.descriptors.bigan.weights import EXPORT_PARTS
+
     path = WEIGHTS_DIR / f"{name}.pt"
-    if not path.exists():
-        pytest.skip(f"no bundled weights {path.name} yet")
-    parts = {"2d": ("encoder_2d", "decoder_2d"), "3d": ("encoder_3d",), "mix": ("encoder_2d", "encoder_3d", "decoder_2d")}[name]
+    assert path.exists(), f"bundled weights {path} missing"
+    parts = EXPORT_PARTS[name]
     nets = load_parts(path, parts)
     assert set(nets) == set(parts)
     meta = path.with_suffix(".json")
@@ -227,6 +308,60 @@ def test_bundled_weights_fit(name):
         assert key in m, key
     assert m["training_data"]["hash"]
     assert not set(m["training_data"]["sequences"]) & {"00", "09", "10"}
+
+
+# -- the untrained control and held-out figures ------------------------------------------------
+@pytest.mark.parametrize("cls", [BiGAN2D, BiGAN3D, Mix, MixAsync])
+def test_untrained_control_is_deterministic_for_a_seed(cls):
+    maps = _maps(3)
+    a = cls({"weights": "untrained"}).describe(maps)
+    b = cls({"weights": "untrained"}).describe(maps)
+    c = cls({"weights": "untrained", "untrained_seed": 1}).describe(maps)
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, c)
+    assert cls({"weights": "untrained"}).identity() != cls({"weights": "untrained", "untrained_seed": 1}).identity()
+    assert "untrained" in cls({"weights": "untrained"}).identity()
+
+
+def test_untrained_control_is_where_training_starts(tmp_path):
+    """The control's encoder equals the encoder of a training run before its first update."""
+    from lcdbench.descriptors.bigan.nets import to_input
+
+    maps = _maps(3)
+    tr = Trainer(TrainConfig("mix", epochs=0, seed=0), _data(4), tmp_path)
+    enc = tr.models["2d"].encoder.eval()
+    with torch.no_grad():
+        want = enc(to_input("2d", maps.top_view)).numpy()
+    got = Mix({"weights": "untrained"}).describe(maps)[:, :512]
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+
+
+def test_heldout_metrics_match_an_independent_recomputation():
+    from lcdbench.descriptors.bigan.heldout import quality_metrics
+
+    rng = np.random.default_rng(0)
+    x = np.where(rng.random((6, 4, 4, 2)) < 0.3, 1.0, -1.0).astype(np.float32)
+    recon = x.copy()
+    recon[0] = x[3]  # map 0 reconstructs as map 3: retrieves 3, not within 2 frames of 0
+    recon[1] = -x[1]  # map 1 reconstructs as its negative
+    recon += 0.05
+    mean_image = x.mean(0)
+    q = quality_metrics("3d", x, recon, mean_image)
+    # by hand / loops
+    assert q["recon_mae"] == pytest.approx(sum(abs(float(a) - float(b)) for a, b in zip(recon.ravel(), x.ravel())) / x.size)
+    assert q["mean_image_mae"] == pytest.approx(float(np.mean([abs(x[i] - mean_image).mean() for i in range(6)])))
+    hits = 0
+    for i in range(6):
+        d = [np.abs(recon[i] - x[j]).sum() for j in range(6)]
+        hits += abs(int(np.argmin(d)) - i) <= 2
+    assert q["self_retrieval"] == pytest.approx(hits / 6)
+    tp = fp = fn = 0
+    for r, t in zip(recon.ravel() > 0, x.ravel() > 0):
+        tp += r and t
+        fp += r and not t
+        fn += t and not r
+    assert q["voxel_f1"] == pytest.approx(2 * tp / (2 * tp + fp + fn))
+    assert q["self_retrieval"] < 1.0 and q["voxel_f1"] < 1.0
 
 
 # -- training data helpers --------------------------------------------------------------------

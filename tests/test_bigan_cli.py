@@ -27,6 +27,7 @@ def _tiny(*args, **kwargs) -> TrainingSet:
 @pytest.fixture
 def trained(tmp_path, monkeypatch):
     monkeypatch.setattr(bigan_data, "load_training_set", _tiny)
+    monkeypatch.setattr(bigan_data, "load_heldout_set", lambda *a, **k: _tiny())
     monkeypatch.setenv("LCDBENCH_PROGRESS", "0")
     out, exp = tmp_path / "run", tmp_path / "weights"
     args = ["train", "-d", "2d", "--epochs", "1", "--batch-size", "2", "--out", str(out), "--export", str(exp)]
@@ -46,6 +47,10 @@ def test_train_exports_weights_and_metadata(trained):
     assert meta["training_data"]["hash"] == _tiny().data_hash
     assert np.isfinite(meta["final_losses"]["2d_d_loss"])
     assert meta["weights_sha256_16"]
+    held = meta["heldout"]["2d"]
+    for key in ("recon_mae", "mean_image_mae", "self_retrieval", "n_maps"):
+        assert key in held, key
+    assert meta["n_maps"] == 4 and meta["parameters"]["2d"]["encoder"] > 0
     # float16 storage
     blob = torch.load(exp / "2d.pt", weights_only=True)
     assert blob["encoder_2d"]["fc.weight"].dtype == torch.float16

@@ -126,6 +126,22 @@ def load_training_set(
     return TrainingSet(top_view=top, voxels=vox, data_hash=hash_arrays(top, vox), info=info)
 
 
+def load_heldout_set(dataset_spec: str, sequence: str, spec: MapSpec | None = None) -> TrainingSet:
+    """Maps of one test sequence at its true viewpoints, in frame order, for held-out quality
+    figures only (never trained on)."""
+    from lcdbench.mapping import extract_maps
+    from lcdbench.registry import create_dataset
+
+    spec = spec or MapSpec()
+    ds = create_dataset(dataset_spec)
+    seq = ds.open(sequence)
+    maps = extract_maps(seq, {"true": pose_xy_yaw(seq.poses)}, spec, ("top_view", "voxels"), cache=True)["true"]
+    top = np.ascontiguousarray(maps.top_view, dtype=np.uint8)
+    vox = np.ascontiguousarray(maps.voxels, dtype=bool)
+    info = {"dataset": ds.spec(), "sequence": sequence, "identity": seq.identity(), "viewpoints": "true poses"}
+    return TrainingSet(top_view=top, voxels=vox, data_hash=hash_arrays(top, vox), info=info)
+
+
 def save_training_set(data: TrainingSet, path: str | Path) -> Path:
     """Freeze a training set into one .npz (voxels bit-packed, info as JSON text), atomically.
 

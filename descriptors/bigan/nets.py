@@ -4,7 +4,9 @@
 512-d latent. The layout follows the authors' earlier top-view BiGAN code (stride-2 convolutions,
 batch norm, leaky ReLU 0.2, dense to the latent; a mirrored decoder ending in tanh; a joint
 discriminator whose image and latent branches are concatenated before dense layers) at reduced
-widths so that training fits a 2-core CPU (see ARCH). Inputs are scaled to [-1, 1].
+widths so that training fits a 2-core CPU (see ARCH); `width` multiplies every channel count
+(width 4 in 2D is the authors' 64-128-256-512). The authors' ALI objective also uses marginal
+discriminators D_X(x) and D_Z(z) (`MarginalX`, `MarginalZ`). Inputs are scaled to [-1, 1].
 
 This module imports torch at the top: import it lazily (inside functions) from anything the CLI
 or the core imports.
@@ -41,6 +43,11 @@ ARCH: dict[str, dict[str, Any]] = {
         "dropout": 0.2,
     },
 }
+
+
+def scaled(channels: tuple[int, ...], width: float) -> tuple[int, ...]:
+    """Channel counts multiplied by `width` (at least 1 each)."""
+    return tuple(max(1, int(round(c * width))) for c in channels)
 
 
 def _conv(dim: int):
@@ -110,12 +117,13 @@ def _flat_size(kind: str, channels: tuple[int, ...]) -> int:
 class Encoder(nn.Module):
     """En: map (n, 1, *input_shape) in [-1, 1] -> latent (n, 512)."""
 
-    def __init__(self, kind: str) -> None:
+    def __init__(self, kind: str, width: float = 1.0) -> None:
         super().__init__()
         a = ARCH[kind]
         self.kind = kind
-        self.features = _conv_stack(kind, a["channels"], batch_norm=True, dropout=0.0)
-        self.fc = nn.Linear(_flat_size(kind, a["channels"]), a["latent"])
+        chans = scaled(a["channels"], width)
+        self.features = _conv_stack(kind, chans, batch_norm=True, dropout=0.0)
+        self.fc = nn.Linear(_flat_size(kind, chans), a["latent"])
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Latent codes of a batch of maps."""
@@ -125,11 +133,11 @@ class Encoder(nn.Module):
 class Decoder(nn.Module):
     """De (the generator): latent (n, 512) -> map (n, 1, *input_shape) in [-1, 1] (tanh)."""
 
-    def __init__(self, kind: str) -> None:
+    def __init__(self, kind: str, width: float = 1.0) -> None:
         super().__init__()
         a = ARCH[kind]
         dim = 2 if kind == "2d" else 3
-        chans = a["channels"]
+        chans = scaled(a["channels"], width)
         kernels, pads, out_pads, shape = _layer_geometry(kind)
         strides = _strides(kind, len(chans))
         self.start_shape = (chans[-1], *shape)
@@ -164,16 +172,17 @@ class Discriminator(nn.Module):
     rest of the batch (Algorithm 1 records D per sample).
     """
 
-    def __init__(self, kind: str) -> None:
+    def __init__(self, kind: str, width: float = 1.0) -> None:
         super().__init__()
         a = ARCH[kind]
         p = a["dropout"]
-        self.x_branch = _conv_stack(kind, a["disc_channels"], batch_norm=False, dropout=p)
+        chans = scaled(a["disc_channels"], width)
+        self.x_branch = _conv_stack(kind, chans, batch_norm=False, dropout=p)
         self.z_branch = nn.Sequential(
             nn.Linear(a["latent"], a["disc_latent"]), nn.LeakyReLU(0.2, inplace=True), nn.Dropout(p)
         )
         self.joint = nn.Sequential(
-            nn.Linear(_flat_size(kind, a["disc_channels"]) + a["disc_latent"], a["disc_hidden"]),
+            nn.Linear(_flat_size(kind, chans) + a["disc_latent"], a["disc_hidden"]),
             nn.LeakyReLU(0.2, inplace=True),
             nn.Dropout(p),
             nn.Linear(a["disc_hidden"], 1),
@@ -183,6 +192,39 @@ class Discriminator(nn.Module):
         """Logits (n,) of D(x, z)."""
         h = torch.cat([self.x_branch(x), self.z_branch(z)], dim=1)
         return self.joint(h).squeeze(1)
+
+
+class MarginalX(nn.Module):
+    """D_X(x): score that a map is real, from the image alone (the authors' side discriminator)."""
+
+    def __init__(self, kind: str, width: float = 1.0) -> None:
+        super().__init__()
+        a = ARCH[kind]
+        chans = scaled(a["disc_channels"], width)
+        self.x_branch = _conv_stack(kind, chans, batch_norm=False, dropout=a["dropout"])
+        self.out = nn.Linear(_flat_size(kind, chans), 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Scores (n,)."""
+        return self.out(self.x_branch(x)).squeeze(1)
+
+
+class MarginalZ(nn.Module):
+    """D_Z(z): score that a code was drawn from the prior N(0, I) rather than produced by En."""
+
+    def __init__(self, kind: str) -> None:
+        super().__init__()
+        a = ARCH[kind]
+        p = a["dropout"]
+        self.net = nn.Sequential(
+            nn.Linear(a["latent"], a["disc_hidden"]), nn.LeakyReLU(0.2, inplace=True), nn.Dropout(p),
+            nn.Linear(a["disc_hidden"], a["disc_hidden"]), nn.LeakyReLU(0.2, inplace=True), nn.Dropout(p),
+            nn.Linear(a["disc_hidden"], 1),
+        )
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        """Scores (n,)."""
+        return self.net(z).squeeze(1)
 
 
 def init_weights(module: nn.Module) -> None:
@@ -198,18 +240,42 @@ def init_weights(module: nn.Module) -> None:
 
 
 class BiGAN(nn.Module):
-    """The three networks of one BiGAN (kind '2d' or '3d')."""
+    """The networks of one BiGAN (kind '2d' or '3d'): En, De, joint D and, with `marginals`,
+    the side discriminators D_X and D_Z of the authors' ALI objective."""
 
-    def __init__(self, kind: str) -> None:
+    def __init__(self, kind: str, width: float = 1.0, marginals: bool = False) -> None:
         super().__init__()
         if kind not in ARCH:
             raise ValueError(f"unknown BiGAN kind {kind!r}")
         self.kind = kind
+        self.width = float(width)
         self.latent = ARCH[kind]["latent"]
-        self.encoder = Encoder(kind)
-        self.decoder = Decoder(kind)
-        self.disc = Discriminator(kind)
+        self.encoder = Encoder(kind, width)
+        self.decoder = Decoder(kind, width)
+        self.disc = Discriminator(kind, width)
+        self.disc_x = MarginalX(kind, width) if marginals else None
+        self.disc_z = MarginalZ(kind) if marginals else None
         init_weights(self)
+
+    def discriminators(self) -> list[nn.Module]:
+        """Every discriminator of this BiGAN (joint first)."""
+        return [d for d in (self.disc, self.disc_x, self.disc_z) if d is not None]
+
+
+def build_models(kinds: tuple[str, ...], seed: int, width: float = 1.0, marginals: bool = False) -> dict[str, BiGAN]:
+    """The BiGANs of one training run at their seeded initialisation, built in `kinds` order.
+
+    Training and the untrained control (`weights=untrained`) both build through here, so the
+    control's encoders are exactly the networks a training run starts from.
+    """
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return {k: BiGAN(k, width, marginals) for k in kinds}
+
+
+def n_params(module: nn.Module) -> int:
+    """Number of parameters of a network."""
+    return sum(p.numel() for p in module.parameters())
 
 
 def to_input(kind: str, maps) -> torch.Tensor:

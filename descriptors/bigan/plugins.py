@@ -7,6 +7,11 @@
 - `mix-async`: the same concatenation of the separately trained `2d` and `3d` encoders (no
   training of its own), the ablation that shows what synchronisation changes.
 
+`--set weights=untrained` (any of the four) is the control every learned row is read against:
+the same encoders at the seeded random initialisation a training run starts from
+(`untrained_seed`, default 0; built by nets.build_models exactly as `lcdbench train` builds them
+with its default objective), no file read.
+
 Distance: squared Euclidean (the base class). Weights load lazily on first use with
 torch.load(weights_only=True), are checked against the networks (WeightsError naming the file
 otherwise), and their file hashes are the descriptor's identity, so caches and results key on them.
@@ -20,12 +25,15 @@ from typing import Any, ClassVar
 import numpy as np
 
 from lcdbench.descriptor import Descriptor
+from lcdbench.errors import ConfigError
 from lcdbench.maps import MapBatch
 
 from .weights import bundled_path, file_hash
 
 #: Map input of each encoder kind.
 _INPUT = {"2d": "top_view", "3d": "voxels"}
+#: The value of `weights` that selects the untrained control.
+UNTRAINED = "untrained"
 
 
 class _BiGANDescriptor(Descriptor):
@@ -33,10 +41,24 @@ class _BiGANDescriptor(Descriptor):
 
     #: kind -> (conf key of the weights path, bundled model name); order = feature order.
     sources: ClassVar[dict[str, tuple[str, str]]] = {}
-    default_conf: ClassVar[dict[str, Any]] = {"weights": None, "batch_size": 256, "threads": 0, "device": "cpu"}
+    #: kind -> the BiGANs the training run of that encoder builds, in order (for the control).
+    trained_with: ClassVar[dict[str, tuple[str, ...]]] = {"2d": ("2d",), "3d": ("3d",)}
+    default_conf: ClassVar[dict[str, Any]] = {
+        "weights": None, "untrained_seed": 0, "batch_size": 256, "threads": 0, "device": "cpu",
+    }
 
     def _init(self, conf: dict[str, Any]) -> None:
         self._encoders: dict[str, Any] | None = None
+        keys = {key for key, _ in self.sources.values()}
+        if conf.get("weights") not in (None, UNTRAINED) and "weights" not in keys:
+            raise ConfigError(
+                f"descriptor {self.name!r}: weights may only be {UNTRAINED!r} here; name files with {sorted(keys)}"
+            )
+
+    @property
+    def untrained(self) -> bool:
+        """True for the untrained control (`weights=untrained`)."""
+        return self.conf.get("weights") == UNTRAINED
 
     def weight_paths(self) -> dict[str, Path]:
         """Weights file of each encoder kind (conf override, else the bundled file)."""
@@ -47,10 +69,28 @@ class _BiGANDescriptor(Descriptor):
 
     def identity(self) -> str:
         """Hashes of the weights files (the features change whenever they do)."""
+        if self.untrained:
+            from .training import TrainConfig
+
+            return f"untrained:seed{int(self.conf['untrained_seed'])}:objective-{TrainConfig.objective}"
         return ",".join(f"{k}:{file_hash(p)}" for k, p in self.weight_paths().items())
+
+    def _untrained_encoders(self) -> dict[str, Any]:
+        from .nets import build_models
+        from .training import TrainConfig
+
+        seed = int(self.conf["untrained_seed"])
+        marginals = TrainConfig.objective == "ali"
+        encs = {}
+        for kind in self.sources:
+            enc = build_models(self.trained_with[kind], seed, marginals=marginals)[kind].encoder
+            encs[kind] = enc.eval().to(self.conf["device"])
+        return encs
 
     def encoders(self) -> dict[str, Any]:
         """The encoders (eval mode), loaded and checked on first use."""
+        if self._encoders is None and self.untrained:
+            self._encoders = self._untrained_encoders()
         if self._encoders is None:
             from .weights import load_parts
 
@@ -104,6 +144,7 @@ class Mix(_BiGANDescriptor):
     name = "mix"
     inputs = ("top_view", "voxels")
     sources = {"2d": ("weights", "mix"), "3d": ("weights", "mix")}
+    trained_with = {"2d": ("3d", "2d"), "3d": ("3d", "2d")}
 
 
 class MixAsync(_BiGANDescriptor):
@@ -111,5 +152,8 @@ class MixAsync(_BiGANDescriptor):
 
     name = "mix-async"
     inputs = ("top_view", "voxels")
-    default_conf = {"weights_2d": None, "weights_3d": None, "batch_size": 256, "threads": 0, "device": "cpu"}
+    default_conf = {
+        "weights": None, "weights_2d": None, "weights_3d": None, "untrained_seed": 0,
+        "batch_size": 256, "threads": 0, "device": "cpu",
+    }
     sources = {"2d": ("weights_2d", "2d"), "3d": ("weights_3d", "3d")}

@@ -1,27 +1,26 @@
 """BiGAN training: independent 2D / 3D BiGANs and the synchronous pair of Algorithm 1.
 
-Objective (PAPER.md Step 2): min over En, De, max over D of
-V = E_x[log D(x, En(x))] + E_z[log(1 - D(De(z), z))], z ~ N(0, I). D maximises V (binary cross
-entropy with labels 1 for (x, En(x)) and 0 for (De(z), z)); En and De use the standard
-*non-saturating* form, i.e. they minimise the cross entropy with the labels swapped
-(-log(1 - D(x, En(x))) - log D(De(z), z)) instead of minimising V itself, whose gradients vanish
-early in training. Adam, lr 2e-4, beta1 0.5, for both players. One step = one D update, then
-one joint En + De update on the same batch.
+The objective of each update is in objectives.py: `ali` (default, the authors' recipe:
+least-squares losses, joint + marginal discriminators, L1 cycle loss weighted `cycle_weight`)
+or `bce` (the plain BiGAN of PAPER.md's equation). Adam, beta1 0.5, for both players, at lr 1e-3
+(the authors use 2e-4; on this data and CPU budget 2e-4 learnt 3-4x slower in a probe, see the
+weights README).
 
 Synchronous training (Algorithm 1, descriptor `mix`): sample weights start uniform. Each epoch
-visits the data in a random order; for each batch the 3D BiGAN is updated on its voxel maps, then
-the 2D BiGAN on the top views of the same samples; after each update D3D = D(M3D, En(M3D)) and
-D2D = D(M2D, En(M2D)) are recorded per sample (networks in eval mode, no dropout). At the epoch's
-end U = ((D3D + D2D) / 2)^-1 and W = softmax(U) (stable; reweight.py). W acts in the next epoch
-as **sampling probabilities** (default, `reweight="sample"`): the epoch draws N samples with
-replacement with probabilities W. Sampling was chosen over loss weights because W = softmax(U)
-can be very peaked (U ranges over [1, 1e12]): as loss weights (scaled by N so the loss keeps its
-scale) a few batches would carry gradients thousands of times larger than the rest and Adam's
-moment estimates would be dominated by them, whereas sampling keeps every batch an ordinary,
-unweighted mini-batch (batch-norm statistics and the loss scale stay as in plain training) and
-only changes how often each sample is seen. `reweight="loss"` (per-sample loss weights W_i * N on
-the data terms, uniform permutation each epoch) and `reweight="none"` are available for study.
-Samples not drawn in an epoch keep the D values recorded when they were last seen.
+visits the data in a random order; for each batch the 3D BiGAN is updated on its voxel maps,
+then the 2D BiGAN on the top views of the same samples. At the epoch's end one eval-mode pass
+records D3D = D(M3D, En(M3D)) and D2D = D(M2D, En(M2D)) for **every** sample (no stale
+values), U and W follow eq. 4-5 with the remedy of reweight.py, and W acts in the next epoch:
+
+- `reweight="loss"` (default): per-sample loss weights N * W_i (mean 1) on the data terms of
+  both BiGANs, uniform random order; W from `guarded_weights` (D floor, temperature, ESS guard).
+- `reweight="sample"`: Algorithm 1's literal W as sampling probabilities with replacement (the
+  first bundled run; degenerate: ESS 1-4 of 10 200).
+- `reweight="none"`: W recorded and logged, not used (synchronous updates only).
+
+The effective sample size of W and the temperature used are logged every epoch (`w_ess`,
+`w_temperature` in losses.csv). With a held-out set (maps the training never sees), every
+epoch also logs the held-out reconstruction error of each BiGAN.
 
 Everything random flows from `seed`: network initialisation, one torch.Generator for the epoch
 order and the latent samples, and the global torch RNG for dropout; their states go into the
@@ -41,14 +40,14 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from lcdbench.errors import ConfigError, WeightsError
 from lcdbench.progress import progress
 from lcdbench.storage import atomic_write_bytes
 
 from . import reweight as rw
-from .nets import BiGAN, to_input
+from .nets import build_models, to_input
+from .objectives import OBJECTIVES, STEPS, familiarity
 
 log = logging.getLogger(__name__)
 
@@ -62,6 +61,8 @@ CURVES_CSV = "losses.csv"
 CURVES_PNG = "losses.png"
 #: Samples used for the per-epoch reconstruction error in the loss curves.
 RECON_PROBE = 64
+#: Training maps (evenly spaced) over which batch-norm statistics are recomputed each epoch.
+BN_RECALIBRATION_MAPS = 2048
 
 
 @dataclass
@@ -71,18 +72,33 @@ class TrainConfig:
     descriptor: str
     epochs: int = 8
     batch_size: int = 64
-    lr: float = 2e-4
+    lr: float = 1e-3
     beta1: float = 0.5
     seed: int = 0
-    reweight: str = "sample"
+    objective: str = "ali"
+    cycle_weight: float = 50.0
+    latent_cycle_weight: float = 1.0
+    side_weight: float = 1.0
+    gen_updates: int = 1
+    width: float = 1.0
+    reweight: str = "loss"
+    d_floor: float = rw.DEFAULT_D_FLOOR
+    temperature: float = rw.DEFAULT_TEMPERATURE
+    ess_min: float = rw.DEFAULT_ESS_MIN
 
     def __post_init__(self) -> None:
         if self.descriptor not in KINDS:
             raise ConfigError(f"unknown trainable descriptor {self.descriptor!r}; known: {', '.join(KINDS)}")
         if self.reweight not in REWEIGHT_MODES:
             raise ConfigError(f"reweight must be one of {REWEIGHT_MODES}, got {self.reweight!r}")
+        if self.objective not in OBJECTIVES:
+            raise ConfigError(f"objective must be one of {OBJECTIVES}, got {self.objective!r}")
         if self.epochs < 0 or self.batch_size < 2:
             raise ConfigError(f"need epochs >= 0 and batch_size >= 2, got {self.epochs}, {self.batch_size}")
+        if self.gen_updates < 1 or self.width <= 0 or min(self.cycle_weight, self.latent_cycle_weight) < 0 or self.temperature <= 0:
+            raise ConfigError("need gen_updates >= 1, width > 0, cycle_weight >= 0 and temperature > 0")
+        if not 0 < self.d_floor <= 1 or not 0 <= self.ess_min <= 1:
+            raise ConfigError(f"need 0 < d_floor <= 1 and 0 <= ess_min <= 1, got {self.d_floor}, {self.ess_min}")
 
     def identity(self) -> dict[str, Any]:
         """The fields that must match for a checkpoint to be resumed (all but epochs)."""
@@ -121,14 +137,6 @@ def resolve_device(device: str) -> torch.device:
     return torch.device(device)
 
 
-def _bce(logits: torch.Tensor, target: float, weights: torch.Tensor | None = None) -> torch.Tensor:
-    t = torch.full_like(logits, target)
-    if weights is None:
-        return F.binary_cross_entropy_with_logits(logits, t)
-    per = F.binary_cross_entropy_with_logits(logits, t, reduction="none")
-    return (per * weights).mean()
-
-
 class Trainer:
     """Trains the BiGAN(s) of one descriptor, checkpointing into `out_dir` after every epoch.
 
@@ -136,9 +144,13 @@ class Trainer:
     data, training continues from it.
     """
 
-    def __init__(self, config: TrainConfig, data: TrainingSet, out_dir: str | Path, device: str = "cpu") -> None:
+    def __init__(
+        self, config: TrainConfig, data: TrainingSet, out_dir: str | Path, device: str = "cpu",
+        heldout: TrainingSet | None = None,
+    ) -> None:
         self.cfg = config
         self.data = data
+        self.heldout = heldout
         self.out = Path(out_dir)
         self.device = resolve_device(device)
         self.kinds = KINDS[config.descriptor]
@@ -147,13 +159,17 @@ class Trainer:
             raise ConfigError(f"need at least 2 training samples, got {n}")
         for k in self.kinds:
             data.array(k)
+        marginals = config.objective == "ali"
+        self.models = {k: m.to(self.device) for k, m in build_models(self.kinds, config.seed, config.width, marginals).items()}
         with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(config.seed)
-            self.models = {k: BiGAN(k).to(self.device) for k in self.kinds}
+            torch.manual_seed(config.seed + 2)
             # The global RNG (dropout) belongs to this trainer while it trains: swapped in per epoch.
             self.torch_rng = torch.get_rng_state()
         betas = (config.beta1, 0.999)
-        self.opt_d = {k: torch.optim.Adam(m.disc.parameters(), config.lr, betas=betas) for k, m in self.models.items()}
+        self.opt_d = {
+            k: torch.optim.Adam([p for d in m.discriminators() for p in d.parameters()], config.lr, betas=betas)
+            for k, m in self.models.items()
+        }
         self.opt_eg = {
             k: torch.optim.Adam([*m.encoder.parameters(), *m.decoder.parameters()], config.lr, betas=betas)
             for k, m in self.models.items()
@@ -162,6 +178,7 @@ class Trainer:
         self.epoch = 0
         self.weights = np.full(n, 1.0 / n)
         self.d_record = {k: np.full(n, 0.5) for k in self.kinds}
+        self.temperature = float(config.temperature)
         self.history: list[dict[str, float]] = []
         self.wall_s = 0.0
         self.resumed_from: int | None = None
@@ -170,55 +187,48 @@ class Trainer:
 
     # -- one step -------------------------------------------------------------------------------
     def step(self, kind: str, x: torch.Tensor, loss_weights: torch.Tensor | None = None) -> dict[str, float]:
-        """One BiGAN update on batch x: D ascent, then the joint En + De (non-saturating) step."""
+        """One update of BiGAN `kind` on batch x under the configured objective."""
         m = self.models[kind]
         z = torch.randn(x.shape[0], m.latent, generator=self.gen).to(self.device)
-        ez = m.encoder(x)
-        gx = m.decoder(z)
-        real = m.disc(x, ez.detach())
-        fake = m.disc(gx.detach(), z)
-        loss_d = _bce(real, 1.0, loss_weights) + _bce(fake, 0.0)
-        self.opt_d[kind].zero_grad(set_to_none=True)
-        loss_d.backward()
-        self.opt_d[kind].step()
-        real = m.disc(x, ez)
-        fake = m.disc(gx, z)
-        loss_eg = _bce(real, 0.0, loss_weights) + _bce(fake, 1.0)
-        self.opt_eg[kind].zero_grad(set_to_none=True)
-        loss_eg.backward()
-        self.opt_eg[kind].step()
-        return {
-            "d_loss": float(loss_d.detach()),
-            "eg_loss": float(loss_eg.detach()),
-            "d_real": float(torch.sigmoid(real.detach()).mean()),
-            "d_fake": float(torch.sigmoid(fake.detach()).mean()),
-        }
+        c = self.cfg
+        return STEPS[c.objective](
+            m, self.opt_d[kind], self.opt_eg[kind], x, z, loss_weights,
+            cycle_weight=c.cycle_weight, latent_cycle_weight=c.latent_cycle_weight,
+            side_weight=c.side_weight, gen_updates=c.gen_updates,
+        )
 
     @torch.no_grad()
-    def discriminate(self, kind: str, x: torch.Tensor) -> np.ndarray:
-        """D(x, En(x)) per sample, networks in eval mode (Algorithm 1's D3D / D2D)."""
+    def discriminate(self, kind: str, maps: np.ndarray, batch: int = 256) -> np.ndarray:
+        """D(x, En(x)) in [0, 1] for every map, networks in eval mode (Algorithm 1's D3D / D2D)."""
         m = self.models[kind]
         m.eval()
+        out = np.empty(len(maps), np.float64)
         try:
-            return torch.sigmoid(m.disc(x, m.encoder(x))).double().cpu().numpy()
+            for s in range(0, len(maps), batch):
+                x = to_input(kind, maps[s : s + batch]).to(self.device)
+                out[s : s + batch] = familiarity(self.cfg.objective, m.disc(x, m.encoder(x))).double().cpu().numpy()
         finally:
             m.train()
+        return out
 
     @torch.no_grad()
-    def reconstruction_error(self, kind: str) -> float:
-        """Mean |De(En(x)) - x| on the first RECON_PROBE training samples (eval mode)."""
+    def reconstruction_error(self, kind: str, maps: np.ndarray) -> float:
+        """Mean |De(En(x)) - x| over `maps` (eval mode, [-1, 1] input scale)."""
         m = self.models[kind]
-        x = to_input(kind, self.data.array(kind)[:RECON_PROBE]).to(self.device)
         m.eval()
+        total = 0.0
         try:
-            return float((m.decoder(m.encoder(x)) - x).abs().mean())
+            for s in range(0, len(maps), 256):
+                x = to_input(kind, maps[s : s + 256]).to(self.device)
+                total += float((m.decoder(m.encoder(x)) - x).abs().sum())
         finally:
             m.train()
+        return total / (len(maps) * int(np.prod(maps.shape[1:])))
 
     # -- epochs ---------------------------------------------------------------------------------
     def _epoch_order(self) -> np.ndarray:
         n = len(self.data)
-        sampled = self.cfg.descriptor == "mix" and self.cfg.reweight == "sample" and self.epoch > 0
+        sampled = len(self.kinds) > 1 and self.cfg.reweight == "sample" and self.epoch > 0
         if sampled:
             w = torch.from_numpy(self.weights)
             return torch.multinomial(w, n, replacement=True, generator=self.gen).numpy()
@@ -239,9 +249,9 @@ class Trainer:
         order = self._epoch_order()
         n = len(self.data)
         batches = np.array_split(order, max(1, int(np.ceil(n / self.cfg.batch_size))))
-        sync = self.cfg.descriptor == "mix"
+        sync = len(self.kinds) > 1
         lw_all = None
-        if sync and self.cfg.reweight == "loss":
+        if sync and self.cfg.reweight == "loss" and self.epoch > 0:
             lw_all = torch.from_numpy(self.weights * n).float()
         sums: dict[str, float] = {}
         for idx in progress(batches, desc=f"train {self.cfg.descriptor} epoch {self.epoch + 1}/{self.cfg.epochs}", unit="batch"):
@@ -250,23 +260,62 @@ class Trainer:
                 x = to_input(k, self.data.array(k)[idx]).to(self.device)
                 for key, v in self.step(k, x, lw).items():
                     sums[f"{k}_{key}"] = sums.get(f"{k}_{key}", 0.0) + v * len(idx)
-                if sync:
-                    self.d_record[k][idx] = self.discriminate(k, x)
         row: dict[str, float] = {"epoch": float(self.epoch + 1)}
         row.update({key: v / len(order) for key, v in sums.items()})
         for k in self.kinds:
-            row[f"{k}_recon_l1"] = self.reconstruction_error(k)
+            self.recalibrate_batch_norm(k)
+            row[f"{k}_recon_l1"] = self.reconstruction_error(k, self.data.array(k)[:RECON_PROBE])
+            if self.heldout is not None:
+                row[f"{k}_heldout_recon_mae"] = self.reconstruction_error(k, self.heldout.array(k))
         if sync:
-            if self.cfg.reweight != "none":
-                self.weights = rw.sample_weights(self.d_record["3d"], self.d_record["2d"])
+            self.reweight()
             row["w_max"] = float(self.weights.max())
             row["w_ess"] = rw.effective_sample_size(self.weights)
+            row["w_temperature"] = self.temperature
         self.epoch += 1
         dt = time.perf_counter() - t0
         self.wall_s += dt
         row["epoch_s"] = dt
         self.history.append(row)
         return row
+
+    @torch.no_grad()
+    def recalibrate_batch_norm(self, kind: str) -> None:
+        """Recompute the running statistics of En's and De's batch norms as exact averages over
+        BN_RECALIBRATION_MAPS training maps (En on x, then De on En(x)), so that eval mode (the
+        descriptor, the held-out figures) uses the final weights' statistics instead of an
+        exponential average over the last few batches."""
+        m = self.models[kind]
+        maps = self.data.array(kind)
+        idx = np.linspace(0, len(maps) - 1, min(len(maps), BN_RECALIBRATION_MAPS)).astype(np.int64)
+        for net, feed in ((m.encoder, None), (m.decoder, m.encoder)):
+            bns = [b for b in net.modules() if isinstance(b, torch.nn.modules.batchnorm._BatchNorm)]
+            saved = [b.momentum for b in bns]
+            for b in bns:
+                b.reset_running_stats()
+                b.momentum = None  # cumulative average
+            net.train()
+            if feed is not None:
+                feed.eval()
+            for s in range(0, len(idx), 256):
+                x = to_input(kind, maps[idx[s : s + 256]]).to(self.device)
+                net(feed(x) if feed is not None else x)
+            for b, mom in zip(bns, saved):
+                b.momentum = mom
+        m.train()
+
+    def reweight(self) -> None:
+        """Algorithm 1's end of epoch: D of every sample (one eval pass), then W (module docstring)."""
+        for k in self.kinds:
+            self.d_record[k] = self.discriminate(k, self.data.array(k))
+        d3, d2 = self.d_record["3d"], self.d_record["2d"]
+        c = self.cfg
+        if c.reweight == "sample":
+            self.weights, self.temperature = rw.literal_weights(d3, d2), 1.0
+        elif c.reweight == "loss":
+            self.weights, self.temperature = rw.guarded_weights(d3, d2, c.d_floor, c.temperature, c.ess_min)
+        else:
+            self.weights = np.full(len(d3), 1.0 / len(d3))
 
     def fit(self, epochs: int | None = None) -> list[dict[str, float]]:
         """Train up to `epochs` (default: the config's), checkpointing after each epoch."""
@@ -284,7 +333,7 @@ class Trainer:
     def state(self) -> dict[str, Any]:
         """Everything needed to resume (tensors and plain data only: loads with weights_only)."""
         return {
-            "format": "lcdbench-bigan-checkpoint-1",
+            "format": "lcdbench-bigan-checkpoint-2",
             "config": self.cfg.identity(),
             "data_hash": self.data.data_hash,
             "epoch": self.epoch,
@@ -295,6 +344,7 @@ class Trainer:
             "torch_rng": self.torch_rng,
             "cuda_rng": torch.cuda.get_rng_state_all() if self.device.type == "cuda" else [],
             "weights": torch.from_numpy(self.weights),
+            "temperature": self.temperature,
             "d_record": {k: torch.from_numpy(v) for k, v in self.d_record.items()},
             "history": self.history,
             "wall_s": self.wall_s,
@@ -314,7 +364,7 @@ class Trainer:
             st = torch.load(path, map_location=self.device, weights_only=True)
         except Exception as e:  # noqa: BLE001 - any unreadable file is one clear error
             raise WeightsError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from e
-        if not isinstance(st, dict) or st.get("format") != "lcdbench-bigan-checkpoint-1":
+        if not isinstance(st, dict) or st.get("format") != "lcdbench-bigan-checkpoint-2":
             raise WeightsError(f"{path}: not an lcdbench BiGAN checkpoint")
         if st["config"] != self.cfg.identity():
             raise ConfigError(
@@ -335,6 +385,7 @@ class Trainer:
         if self.device.type == "cuda" and st["cuda_rng"]:
             torch.cuda.set_rng_state_all(st["cuda_rng"])
         self.weights = st["weights"].numpy().astype(np.float64)
+        self.temperature = float(st.get("temperature", self.cfg.temperature))
         self.d_record = {k: st["d_record"][k].numpy().astype(np.float64) for k in self.kinds}
         self.history = list(st["history"])
         self.epoch = int(st["epoch"])
@@ -366,11 +417,25 @@ def _plot_curves(history: list[dict[str, float]], kinds: tuple[str, ...], name: 
     import matplotlib.pyplot as plt
 
     ep = [r["epoch"] for r in history]
-    fig, axes = plt.subplots(1, len(kinds), figsize=(5.5 * len(kinds), 3.6), squeeze=False)
+    sync = any("w_ess" in r for r in history)
+    n_ax = len(kinds) + int(sync)
+    fig, axes = plt.subplots(1, n_ax, figsize=(5.5 * n_ax, 3.6), squeeze=False)
+    curves = (("d_loss", "D loss"), ("eg_loss", "En+De loss"), ("cycle_loss", "cycle L1"),
+              ("recon_l1", "|De(En(x)) - x| train"), ("heldout_recon_mae", "|De(En(x)) - x| held-out"))
     for ax, k in zip(axes[0], kinds):
-        for key, label in (("d_loss", "D loss"), ("eg_loss", "En+De loss (non-sat.)"), ("recon_l1", "|De(En(x)) - x|")):
-            ax.plot(ep, [r.get(f"{k}_{key}", np.nan) for r in history], marker="o", label=label)
+        for key, label in curves:
+            vals = [r.get(f"{k}_{key}", np.nan) for r in history]
+            if np.isfinite(vals).any():
+                ax.plot(ep, vals, marker="o", label=label)
         ax.set_title(f"{name}: {k.upper()} BiGAN (SIMULATED training data)")
+        ax.set_xlabel("epoch")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+    if sync:
+        ax = axes[0][-1]
+        ax.plot(ep, [r.get("w_ess", np.nan) for r in history], marker="o", label="ESS of W")
+        ax.set_yscale("log")
+        ax.set_title(f"{name}: Algorithm 1 effective sample size")
         ax.set_xlabel("epoch")
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)

@@ -21,11 +21,11 @@ from lcdbench.errors import WeightsError
 #: Folder of the bundled weights (installed as package data).
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 FORMAT = "lcdbench-bigan-weights-1"
-#: Parts exported for each trained descriptor (encoders for features, the 2D decoder for recon).
+#: Parts exported for each trained descriptor (encoders for features, the decoders for recon).
 EXPORT_PARTS = {
     "2d": ("encoder_2d", "decoder_2d"),
-    "3d": ("encoder_3d",),
-    "mix": ("encoder_2d", "encoder_3d", "decoder_2d"),
+    "3d": ("encoder_3d", "decoder_3d"),
+    "mix": ("encoder_2d", "encoder_3d", "decoder_2d", "decoder_3d"),
 }
 
 
@@ -48,11 +48,17 @@ def file_hash(path: str | Path) -> str:
     return hashlib.sha256(data).hexdigest()[:16]
 
 
-def _build(part: str):
+def _build(part: str, width: float = 1.0):
     from .nets import Decoder, Encoder
 
     role, kind = part.split("_")
-    return (Encoder if role == "encoder" else Decoder)(kind)
+    return (Encoder if role == "encoder" else Decoder)(kind, width)
+
+
+def _width(blob: dict, kind: str) -> float:
+    arch = blob.get("arch")
+    w = arch.get(kind, {}).get("width", 1.0) if isinstance(arch, dict) else 1.0
+    return float(w) if isinstance(w, (int, float)) and w > 0 else 1.0
 
 
 def load_parts(path: str | Path, parts: tuple[str, ...]) -> dict[str, Any]:
@@ -76,7 +82,7 @@ def load_parts(path: str | Path, parts: tuple[str, ...]) -> dict[str, Any]:
         sd = blob.get(part)
         if not isinstance(sd, dict):
             raise WeightsError(f"{path}: no {part!r} weights in the file (has: {sorted(k for k in blob if '_' in k)})")
-        net = _build(part)
+        net = _build(part, _width(blob, part.split("_")[1]))
         want = net.state_dict()
         missing = sorted(set(want) - set(sd))
         extra = sorted(set(sd) - set(want))
@@ -112,6 +118,7 @@ def export_weights(trainer, out_dir: str | Path, metadata: dict[str, Any]) -> tu
         m = trainer.models[kind]
         blob[part] = _half((m.encoder if role == "encoder" else m.decoder).state_dict())
         blob["arch"][kind] = {k: list(v) if isinstance(v, tuple) else v for k, v in ARCH[kind].items()}
+        blob["arch"][kind]["width"] = float(m.width)
     buf = io.BytesIO()
     torch.save(blob, buf)
     pt = out_dir / f"{name}.pt"

@@ -19,15 +19,30 @@ from ._common import dataset_option
 @click.option("--batch-size", type=int, default=None, help="Mini-batch size (default: the model's, 64).")
 @click.option("--max-samples", type=int, default=None, help="Subsample the training maps to at most this many (seeded).")
 @click.option("--no-augment", is_flag=True, help="Train on the true viewpoints only (no perturbed copies).")
-@click.option("--reweight", type=click.Choice(["sample", "loss", "none"]), default=None,
-              help="mix only: how Algorithm 1's weights act (default: sample = sampling probabilities).")
+@click.option("--reweight", type=click.Choice(["loss", "sample", "none"]), default=None,
+              help="mix only: how Algorithm 1's weights act: loss = guarded per-sample loss weights (default), "
+                   "sample = the literal weights as sampling probabilities, none = not used.")
+@click.option("--objective", type=click.Choice(["ali", "bce"]), default=None,
+              help="ali = the authors' recipe (least squares, marginal discriminators, cycle loss; default); bce = plain BiGAN.")
+@click.option("--lr", type=float, default=None, help="Adam learning rate of every network (default 1e-3).")
+@click.option("--cycle-weight", type=float, default=None, help="ali: weight of |x - De(En(x))| (default 50).")
+@click.option("--latent-cycle-weight", type=float, default=None, help="ali: weight of |z - En(De(z))| (default 1).")
+@click.option("--gen-updates", type=int, default=None, help="ali: En + De updates per discriminator update (default 1).")
+@click.option("--width", type=float, default=None, help="Channel multiplier of every network (default 1; 4 = the authors' 2D widths).")
+@click.option("--d-floor", type=float, default=None, help="mix, reweight=loss: floor of D before U = 2 / (D3D + D2D) (default 0.05).")
+@click.option("--temperature", type=float, default=None, help="mix, reweight=loss: softmax temperature on U (default 1).")
+@click.option("--ess-min", type=float, default=None,
+              help="mix, reweight=loss: raise the temperature until ESS >= this fraction of N (default 0.25; 0 = off).")
+@click.option("--heldout-sequence", default=defaults.HELDOUT_SEQUENCE, show_default=True,
+              help="Test sequence whose true-pose maps give the held-out quality figures ('' = none; never trained on).")
 @click.option("--threads", type=int, default=1, show_default=True, help="torch CPU threads (0 = torch's default).")
 @click.option("--data", "data_file", type=click.Path(dir_okay=False), default=None,
               help="Train on a frozen training-set snapshot (the train_data.npz another run wrote) instead of --dataset.")
 @click.option("--export", "export_dir", type=click.Path(file_okay=False), default=None,
               help="Also write the encoder weights + metadata JSON here (e.g. descriptors/bigan/weights).")
 def command(descriptor, dataset, sequences, epochs, device, seed, out, batch_size, max_samples, no_augment,
-            reweight, threads, data_file, export_dir) -> None:
+            reweight, objective, lr, cycle_weight, latent_cycle_weight, gen_updates, width, d_floor, temperature, ess_min,
+            heldout_sequence, threads, data_file, export_dir) -> None:
     """Train a BiGAN descriptor; checkpoints each epoch and resumes after interruption.
 
     Rerunning the same command continues from the last checkpoint in --out. The training maps
@@ -47,7 +62,11 @@ def command(descriptor, dataset, sequences, epochs, device, seed, out, batch_siz
     import torch
 
     from .. import __version__
-    from ..descriptors.bigan.data import load_training_set, load_training_snapshot, parse_sequences, save_training_set
+    from ..descriptors.bigan.data import (
+        load_heldout_set, load_training_set, load_training_snapshot, parse_sequences, save_training_set,
+    )
+    from ..descriptors.bigan.heldout import heldout_quality
+    from ..descriptors.bigan.nets import n_params
     from ..descriptors.bigan.training import CURVES_CSV, CURVES_PNG, Trainer, TrainConfig
     from ..descriptors.bigan.weights import export_weights
 
@@ -59,8 +78,10 @@ def command(descriptor, dataset, sequences, epochs, device, seed, out, batch_siz
         cfg_kwargs["epochs"] = epochs
     if batch_size is not None:
         cfg_kwargs["batch_size"] = batch_size
-    if reweight is not None:
-        cfg_kwargs["reweight"] = reweight
+    given = {"reweight": reweight, "objective": objective, "lr": lr, "cycle_weight": cycle_weight,
+             "latent_cycle_weight": latent_cycle_weight, "gen_updates": gen_updates, "width": width,
+             "d_floor": d_floor, "temperature": temperature, "ess_min": ess_min}
+    cfg_kwargs.update({k: v for k, v in given.items() if v is not None})
     cfg = TrainConfig(**cfg_kwargs)
     out_dir = Path(out or Path(defaults.RESULTS_DIR) / "train" / descriptor)
     if data_file:
@@ -73,7 +94,8 @@ def command(descriptor, dataset, sequences, epochs, device, seed, out, batch_siz
     t_data = time.perf_counter() - t_start
     click.echo(f"training data: {len(data)} samples from {dataset} {','.join(seqs)} (hash {data.data_hash}), "
                f"{t_data:.0f} s", err=True)
-    trainer = Trainer(cfg, data, out_dir, device=device)
+    heldout = load_heldout_set(dataset, heldout_sequence) if heldout_sequence else None
+    trainer = Trainer(cfg, data, out_dir, device=device, heldout=heldout)
     if trainer.resumed_from is not None:
         click.echo(f"resuming from {out_dir / 'checkpoint.pt'} at epoch {trainer.resumed_from}", err=True)
     trainer.fit()
@@ -85,7 +107,15 @@ def command(descriptor, dataset, sequences, epochs, device, seed, out, batch_siz
         "seed": seed,
         "epochs": trainer.epoch,
         "config": asdict(cfg),
-        "objective": "BiGAN (PAPER.md eq.); D: BCE; En+De: standard non-saturating form",
+        "objective": {
+            "ali": "the authors' ALI recipe: least squares, joint + marginal discriminators, L1 cycle losses",
+            "bce": "BiGAN (PAPER.md eq.); D: BCE; En+De: standard non-saturating form",
+        }[cfg.objective],
+        "parameters": {
+            k: {"encoder": n_params(m.encoder), "decoder": n_params(m.decoder),
+                "discriminators": sum(n_params(d) for d in m.discriminators())}
+            for k, m in trainer.models.items()
+        },
         "training_data": {"hash": data.data_hash, **data.info},
         "final_losses": final,
         "training_wall_s": round(trainer.wall_s, 1),
@@ -98,6 +128,17 @@ def command(descriptor, dataset, sequences, epochs, device, seed, out, batch_siz
         "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "simulated": dataset.split(":")[0] == "sim",
     }
+    if heldout is not None:
+        meta["heldout"] = {
+            k: {**heldout_quality(k, m.encoder, m.decoder, heldout.array(k), data.array(k)), **heldout.info}
+            for k, m in trainer.models.items()
+        }
+        for m in trainer.models.values():
+            m.train()
+        meta["n_maps"] = len(data)
+        click.echo(f"held-out quality on {heldout_sequence}: " + "; ".join(
+            f"{k}: " + ", ".join(f"{key} {v:.3f}" for key, v in q.items() if isinstance(v, float)) for k, q in meta["heldout"].items()
+        ), err=True)
     targets = [out_dir / "export"] + ([Path(export_dir)] if export_dir else [])
     for target in targets:
         pt, js = export_weights(trainer, target, meta)

@@ -1,0 +1,130 @@
+"""The two BiGAN training objectives, one update of one BiGAN on one batch each.
+
+`ali` (default) follows the authors' public ALI code (PAPER.md, "Known public details"):
+least-squares adversarial losses (targets 1 for data pairs, 0 for generated pairs); the joint
+discriminator D(x, z) plus the marginal discriminators D_X(x) and D_Z(z); an L1 cycle loss
+lambda * (|x - De(En(x))| + |z - En(De(z))|) (here two weights: `cycle_weight` on the map term,
+`latent_cycle_weight` on the code term; the authors use 0.5 for both). Per batch: one update of all discriminators
+(their parameter sets are disjoint, so one summed loss under one Adam equals separate Adams),
+then `gen_updates` updates of En + De on the sum of the adversarial terms (targets swapped)
+and the cycle term. The authors run the joint term 4 times and the marginal and cycle terms
+once, as separate updates; summing them into one update, repeated `gen_updates` times, is our
+choice for a CPU budget (stated in the weights README).
+
+`bce` is the first objective of this project (PAPER.md's eq.: D on binary cross entropy,
+En + De on the non-saturating form, joint D only), kept for comparison.
+
+`weights` (optional, (n,) mean 1) are Algorithm 1's per-sample weights: they scale every term
+that belongs to a data sample x (the pair (x, En(x)), D_X(x), D_Z(En(x)), |x - De(En(x))|).
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+import torch.nn.functional as F
+
+from .nets import BiGAN
+
+OBJECTIVES = ("ali", "bce")
+
+
+def _mean(per: torch.Tensor, weights: torch.Tensor | None) -> torch.Tensor:
+    return per.mean() if weights is None else (per * weights).mean()
+
+
+def _ls(score: torch.Tensor, target: float, weights: torch.Tensor | None = None) -> torch.Tensor:
+    return _mean((score - target) ** 2, weights)
+
+
+def _bce(logits: torch.Tensor, target: float, weights: torch.Tensor | None = None) -> torch.Tensor:
+    per = F.binary_cross_entropy_with_logits(logits, torch.full_like(logits, target), reduction="none")
+    return _mean(per, weights)
+
+
+def _l1(a: torch.Tensor, b: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+    return _mean((a - b).abs().flatten(1).mean(1), weights)
+
+
+def familiarity(objective: str, score: torch.Tensor) -> torch.Tensor:
+    """D(x, En(x)) as Algorithm 1 reads it, in [0, 1]: sigmoid of the logit (bce), or the
+    least-squares score clamped to [0, 1] (ali; 1 = looks like data)."""
+    return torch.sigmoid(score) if objective == "bce" else score.clamp(0.0, 1.0)
+
+
+def step_bce(m: BiGAN, opt_d, opt_eg, x, z, weights=None, **_: object) -> dict[str, float]:
+    """One D ascent, then one joint En + De (non-saturating) step."""
+    ez, gx = m.encoder(x), m.decoder(z)
+    loss_d = _bce(m.disc(x, ez.detach()), 1.0, weights) + _bce(m.disc(gx.detach(), z), 0.0)
+    opt_d.zero_grad(set_to_none=True)
+    loss_d.backward()
+    opt_d.step()
+    real, fake = m.disc(x, ez), m.disc(gx, z)
+    loss_eg = _bce(real, 0.0, weights) + _bce(fake, 1.0)
+    opt_eg.zero_grad(set_to_none=True)
+    loss_eg.backward()
+    opt_eg.step()
+    return {
+        "d_loss": float(loss_d.detach()),
+        "eg_loss": float(loss_eg.detach()),
+        "d_real": float(torch.sigmoid(real.detach()).mean()),
+        "d_fake": float(torch.sigmoid(fake.detach()).mean()),
+    }
+
+
+def step_ali(
+    m: BiGAN, opt_d, opt_eg, x, z, weights=None, cycle_weight: float = 0.5, side_weight: float = 1.0,
+    gen_updates: int = 1, latent_cycle_weight: float = 0.5,
+) -> dict[str, float]:
+    """One update of D, D_X, D_Z, then `gen_updates` En + De updates (module docstring)."""
+    ez, gx = m.encoder(x), m.decoder(z)
+    ezd, gxd = ez.detach(), gx.detach()
+    loss_d = 0.5 * (_ls(m.disc(x, ezd), 1.0, weights) + _ls(m.disc(gxd, z), 0.0))
+    loss_d = loss_d + side_weight * 0.5 * (
+        _ls(m.disc_x(x), 1.0, weights) + _ls(m.disc_x(gxd), 0.0) + _ls(m.disc_z(z), 1.0) + _ls(m.disc_z(ezd), 0.0, weights)
+    )
+    opt_d.zero_grad(set_to_none=True)
+    loss_d.backward()
+    opt_d.step()
+    out: dict[str, float] = {"d_loss": float(loss_d.detach())}
+    discs = m.discriminators()
+    for d in discs:
+        d.requires_grad_(False)
+    try:
+        loss, adv, cyc, real, fake = _eg_updates(
+            m, opt_eg, x, z, ez, gx, weights, cycle_weight, latent_cycle_weight, side_weight, gen_updates
+        )
+    finally:
+        for d in discs:
+            d.requires_grad_(True)
+    out.update({
+        "eg_loss": float(loss.detach()),
+        "adv_loss": float(adv.detach()),
+        "cycle_loss": float(cyc.detach()),
+        "d_real": float(real.detach().mean()),
+        "d_fake": float(fake.detach().mean()),
+    })
+    return out
+
+
+def _eg_updates(
+            m, opt_eg, x, z, ez, gx, weights, cycle_weight, latent_cycle_weight, side_weight, gen_updates
+        ):
+    for i in range(gen_updates):
+        if i > 0:
+            ez, gx = m.encoder(x), m.decoder(z)
+        real, fake = m.disc(x, ez), m.disc(gx, z)
+        adv = 0.5 * (_ls(real, 0.0, weights) + _ls(fake, 1.0))
+        side = side_weight * (_ls(m.disc_z(ez), 1.0, weights) + _ls(m.disc_x(gx), 1.0))
+        rx = m.decoder(ez)
+        cyc_x, cyc_z = _l1(rx, x, weights), _l1(m.encoder(gx), z)
+        cyc = cyc_x + cyc_z
+        loss = adv + side + cycle_weight * cyc_x + latent_cycle_weight * cyc_z
+        opt_eg.zero_grad(set_to_none=True)
+        loss.backward()
+        opt_eg.step()
+    return loss, adv, cyc, real, fake
+
+
+STEPS: dict[str, Callable[..., dict[str, float]]] = {"ali": step_ali, "bce": step_bce}
