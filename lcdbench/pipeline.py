@@ -20,6 +20,7 @@ from .errors import ConfigError
 from .hashing import digest
 from .frames import HeadSequence, Sequence, pose_xy_yaw
 from .maps import MapBatch
+from .matcher import MatchGeometry
 from .protocol import Protocol
 from .result import Result
 from .threads import one_blas_thread
@@ -79,6 +80,29 @@ def default_run_dir(config: RunConfig, root: str | Path = defaults.RESULTS_DIR) 
     return Path(root) / dataset_tag(config.dataset) / name
 
 
+def fingerprint_fields(config: RunConfig, descriptor: Descriptor | None = None, matcher: Any = None) -> dict[str, Any]:
+    """Everything that determines a run's numbers (issue 15): the resolved config, the plugins'
+    parameter hashes (weights hashes included), the identity of every sequence, the lcdbench
+    version. Two runs with equal fields give the same numbers."""
+    from . import __version__
+
+    descriptor = descriptor or registry.create("descriptor", config.descriptor, config.descriptor_conf)
+    matcher = matcher or registry.create("matcher", config.matcher, config.matcher_conf)
+    dataset = registry.create_dataset(config.dataset)
+    return {
+        "config": config.to_dict(),
+        "descriptor": descriptor.param_hash(),
+        "matcher": matcher.param_hash(),
+        "sequence_identities": {s: dataset.open(s).identity() for s in config.resolved_sequences()},
+        "lcdbench_version": __version__,
+    }
+
+
+def fingerprint(fields: dict[str, Any]) -> str:
+    """Digest of fingerprint_fields."""
+    return digest(fields, 16)
+
+
 def describe_all(descriptor: Descriptor, maps: MapBatch) -> np.ndarray:
     """Features of every map, in batches of DESCRIBE_BATCH."""
     n = len(maps)
@@ -98,21 +122,41 @@ class _SequenceOutcome:
     n_described: int
     matching_s: float
     maps_from_cache: bool
+    matcher_resolved: dict[str, Any] = field(default_factory=dict)
 
 
-def _run_sequence(
-    seq: Sequence, config: RunConfig, descriptor: Descriptor, matcher: Any
-) -> _SequenceOutcome:
+@dataclass
+class SequenceDistances:
+    """One sequence of a run up to the distance matrix: what every matcher needs."""
+
+    seq_id: str
+    n_frames: int
+    xy_yaw: np.ndarray
+    query_viewpoint: np.ndarray
+    dist: np.ndarray
+    allowed: np.ndarray | None
+    geometry: MatchGeometry
+    scan_s: float
+    sets_in_pass: int
+    mapping_s: float
+    describe_s: float
+    n_described: int
+    distance_s: float
+    maps_from_cache: bool
+
+
+def sequence_distances(
+    seq: Sequence, protocol: Protocol, descriptor: Descriptor, mapper_conf: dict[str, Any] | None = None
+) -> SequenceDistances:
+    """Maps (cached), features and the query x reference distance matrix of one sequence."""
     from .mapping import extract_maps
-    from .metrics import lcd_metrics
 
-    protocol = config.protocol
     xy_yaw = pose_xy_yaw(seq.poses)
     viewpoints = {"ref": xy_yaw}
     if protocol.is_noisy:
         viewpoints["query"] = protocol.query_viewpoints(xy_yaw, seq.id)
     with one_blas_thread():
-        maps = extract_maps(seq, viewpoints, descriptor.map_spec, descriptor.inputs, config.mapper_conf or None)
+        maps = extract_maps(seq, viewpoints, descriptor.map_spec, descriptor.inputs, mapper_conf or None)
     from_cache = all(bool(m.extra.get("from_cache", False)) for m in maps.values())
     # The pass that built the maps recorded its cost (scan reading apart), also for cached maps.
     mapping_s = max(float(m.extra.get("mapping_s", np.nan)) for m in maps.values())
@@ -127,25 +171,46 @@ def _run_sequence(
 
     t0 = time.perf_counter()
     dist = descriptor.distance(f_query, f_ref)
-    allowed = protocol.candidates(len(seq))
-    matches = matcher.match(dist, allowed)
-    matching_s = time.perf_counter() - t0
+    distance_s = time.perf_counter() - t0
+    query_vp = viewpoints.get("query", xy_yaw)
+    geometry = MatchGeometry(xy_yaw[:, :2], query_vp[:, :2], protocol.d_thresh_m)
+    return SequenceDistances(
+        seq.id, len(seq), xy_yaw, query_vp, dist, protocol.candidates(len(seq)), geometry,
+        scan_s, sets_in_pass, mapping_s, describe_s, n_described, distance_s, from_cache,
+    )
 
-    correct = protocol.is_correct(xy_yaw, matches.pred_ref)
-    has_true = protocol.true_matches(xy_yaw)
-    n = len(seq)
+
+def match_sequence(sd: SequenceDistances, protocol: Protocol, matcher: Any) -> tuple[dict[str, np.ndarray], float]:
+    """Per-query arrays of one sequence under one matcher, and the matching wall time."""
+    t0 = time.perf_counter()
+    matches = matcher.match(sd.dist, sd.allowed, sd.geometry)
+    matching_s = time.perf_counter() - t0
+    n = sd.n_frames
     arrays = {
-        "sequence": np.array([seq.id] * n),
+        "sequence": np.array([sd.seq_id] * n),
         "query_index": np.arange(n, dtype=np.int64),
         "pred_ref": matches.pred_ref,
         "score": matches.score,
-        "correct": correct,
-        "has_true_match": has_true,
-        "query_viewpoint": viewpoints.get("query", xy_yaw),
-        "true_xy_yaw": xy_yaw,
+        "correct": protocol.is_correct(sd.xy_yaw, matches.pred_ref),
+        "has_true_match": protocol.true_matches(sd.xy_yaw),
+        "query_viewpoint": sd.query_viewpoint,
+        "true_xy_yaw": sd.xy_yaw,
     }
-    metrics = lcd_metrics(matches.score, correct, has_true)
-    return _SequenceOutcome(arrays, metrics, n, scan_s, sets_in_pass, mapping_s, describe_s, n_described, matching_s, from_cache)
+    return arrays, matching_s
+
+
+def _run_sequence(
+    seq: Sequence, config: RunConfig, descriptor: Descriptor, matcher: Any
+) -> _SequenceOutcome:
+    from .metrics import lcd_metrics
+
+    sd = sequence_distances(seq, config.protocol, descriptor, config.mapper_conf)
+    arrays, matching_s = match_sequence(sd, config.protocol, matcher)
+    metrics = lcd_metrics(arrays["score"], arrays["correct"], arrays["has_true_match"])
+    return _SequenceOutcome(
+        arrays, metrics, sd.n_frames, sd.scan_s, sd.sets_in_pass, sd.mapping_s, sd.describe_s, sd.n_described,
+        sd.distance_s + matching_s, sd.maps_from_cache, matcher.resolved(),
+    )
 
 
 def run(config: RunConfig, out_dir: str | Path | None = None, command: str | None = None) -> Result:
@@ -199,7 +264,11 @@ def run(config: RunConfig, out_dir: str | Path | None = None, command: str | Non
         param_hash={"descriptor": descriptor.param_hash(), "matcher": matcher.param_hash()},
         descriptor_conf=descriptor.conf,
         matcher_conf=matcher.conf,
+        matcher_resolved={s: o.matcher_resolved for s, o in outcomes.items() if o.matcher_resolved},
     )
+    fields = fingerprint_fields(config, descriptor, matcher)
+    info["fingerprint"] = fingerprint(fields)
+    info["fingerprint_fields"] = fields
     result = Result(info, metrics, {s: o.metrics for s, o in outcomes.items()}, timings, arrays)
     out = Path(out_dir) if out_dir is not None else default_run_dir(config)
     result.save(out)

@@ -8,7 +8,7 @@ import pytest
 
 from lcdbench import registry
 from lcdbench.errors import ConfigError, LcdError
-from lcdbench.matchers.seqslam import SeqSLAM, contrast_enhance
+from lcdbench.matchers.seqslam import OpenSeqSLAM, SeqSLAM, contrast_enhance
 
 
 # -- a slow, direct implementation of the module docstring, for comparison -------------------
@@ -88,7 +88,7 @@ def _l1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def test_agrees_with_naive_reference(causal: bool, shape: tuple[int, int]) -> None:
     rng = np.random.default_rng(shape[0] * 7 + causal)
     D = rng.random(shape).astype(np.float32)
-    got = SeqSLAM({"causal": causal}).match(D)
+    got = OpenSeqSLAM({"causal": causal}).match(D)
     pred, score = naive_seqslam(D, causal=causal)
     np.testing.assert_array_equal(got.pred_ref, pred)
     np.testing.assert_allclose(got.score, score, atol=2e-5)
@@ -106,7 +106,7 @@ def test_agrees_with_naive_reference(causal: bool, shape: tuple[int, int]) -> No
 def test_agrees_with_naive_reference_other_parameters(conf: dict) -> None:
     rng = np.random.default_rng(3)
     D = rng.random((25, 28)).astype(np.float32)
-    got = SeqSLAM(conf).match(D)
+    got = OpenSeqSLAM(conf).match(D)
     keys = {"contrast_window": "R"}
     pred, score = naive_seqslam(D, **{keys.get(k, k): v for k, v in conf.items()})
     np.testing.assert_array_equal(got.pred_ref, pred)
@@ -122,7 +122,7 @@ def test_mask_agrees_with_naive_reference() -> None:
     allowed[40, :] = False  # a frame with no candidate inside other windows
     allowed[45, 3:30] = False  # holes
     for causal in (False, True):
-        got = SeqSLAM({"causal": causal}).match(D, allowed)
+        got = OpenSeqSLAM({"causal": causal}).match(D, allowed)
         pred, score = naive_seqslam(D, allowed, causal=causal)
         np.testing.assert_array_equal(got.pred_ref, pred)
         np.testing.assert_allclose(got.score, score, atol=2e-5)
@@ -145,7 +145,7 @@ def test_contrast_enhance_matches_naive_and_handles_flat_windows() -> None:
 def test_no_noise_is_perfect_including_borders(causal: bool) -> None:
     x = _walk_features(120)
     D = _l1(x, x)
-    m = SeqSLAM({"causal": causal}).match(D)
+    m = OpenSeqSLAM({"causal": causal}).match(D)
     np.testing.assert_array_equal(m.pred_ref, np.arange(120))
     assert np.all((m.score > 0) & (m.score <= 1))
 
@@ -155,7 +155,7 @@ def test_sequence_beats_single_frame_under_noise() -> None:
     x = _walk_features(300, dim=4)
     xq = x + rng.normal(scale=2.0, size=x.shape)
     D = _l1(xq, x)
-    seq = SeqSLAM().match(D).pred_ref
+    seq = OpenSeqSLAM().match(D).pred_ref
     single = np.argmin(D, axis=1)
     truth = np.arange(300)
     assert np.mean(np.abs(seq - truth) <= 2) > np.mean(np.abs(single - truth) <= 2) + 0.2
@@ -166,7 +166,7 @@ def test_velocity_search_follows_a_faster_query() -> None:
     x = _walk_features(400, dim=5, seed=4)
     qi = np.floor(np.arange(300) * 1.2).astype(int)
     D = _l1(x[qi], x)
-    m = SeqSLAM().match(D)
+    m = OpenSeqSLAM().match(D)
     assert np.mean(np.abs(m.pred_ref - qi) <= 1) > 0.95
 
 
@@ -175,7 +175,7 @@ def test_score_ranks_easy_above_hard_queries() -> None:
     x = _walk_features(200, dim=4)
     noise = np.where(np.arange(200)[:, None] < 100, 0.1, 6.0)
     D = _l1(x + rng.normal(size=x.shape) * noise, x)
-    s = SeqSLAM().match(D).score
+    s = OpenSeqSLAM().match(D).score
     assert np.median(s[10:90]) > np.median(s[110:190])
 
 
@@ -188,7 +188,7 @@ def test_revisit_mask_only_allowed_and_loop_found() -> None:
     q, r = np.arange(n)[:, None], np.arange(n)[None, :]
     allowed = r < q - 50
     for causal in (False, True):
-        m = SeqSLAM({"causal": causal}).match(D, allowed)
+        m = OpenSeqSLAM({"causal": causal}).match(D, allowed)
         has = allowed.any(1)
         np.testing.assert_array_equal(m.pred_ref[~has], -1)
         assert np.all(m.score[~has] == -np.inf)
@@ -202,11 +202,11 @@ def test_revisit_mask_only_allowed_and_loop_found() -> None:
 
 def test_no_candidates_anywhere() -> None:
     D = np.random.default_rng(0).random((5, 5)).astype(np.float32)
-    m = SeqSLAM().match(D, np.zeros((5, 5), bool))
+    m = OpenSeqSLAM().match(D, np.zeros((5, 5), bool))
     assert np.all(m.pred_ref == -1) and np.all(m.score == -np.inf)
-    m = SeqSLAM().match(np.zeros((0, 4), np.float32))
+    m = OpenSeqSLAM().match(np.zeros((0, 4), np.float32))
     assert m.pred_ref.shape == (0,)
-    m = SeqSLAM().match(np.zeros((3, 0), np.float32))
+    m = OpenSeqSLAM().match(np.zeros((3, 0), np.float32))
     assert np.all(m.pred_ref == -1)
 
 
@@ -214,17 +214,17 @@ def test_single_candidate_scores_zero_and_constant_matrix() -> None:
     D = np.random.default_rng(0).random((20, 20)).astype(np.float32)
     allowed = np.zeros((20, 20), bool)
     allowed[:, 7] = True
-    m = SeqSLAM().match(D, allowed)
+    m = OpenSeqSLAM().match(D, allowed)
     assert np.all(m.pred_ref == 7) and np.all(m.score == 0.0)
-    m = SeqSLAM().match(np.ones((15, 15), np.float32))
+    m = OpenSeqSLAM().match(np.ones((15, 15), np.float32))
     assert np.all(m.score == 0.0) and np.all((m.pred_ref >= 0) & (m.pred_ref < 15))
 
 
 def test_bad_input_and_config() -> None:
     with pytest.raises(LcdError, match="NaN"):
-        SeqSLAM().match(np.full((3, 3), np.nan, np.float32))
+        OpenSeqSLAM().match(np.full((3, 3), np.nan, np.float32))
     with pytest.raises(LcdError, match="mask shape"):
-        SeqSLAM().match(np.zeros((3, 3)), np.ones((3, 2), bool))
+        OpenSeqSLAM().match(np.zeros((3, 3)), np.ones((3, 2), bool))
     for conf, key in [
         ({"ds": -1}, "ds"),
         ({"ds": 2.5}, "ds"),
@@ -236,14 +236,100 @@ def test_bad_input_and_config() -> None:
         ({"window": 3}, "unknown parameter"),
     ]:
         with pytest.raises(ConfigError, match=key):
-            SeqSLAM(conf)
+            OpenSeqSLAM(conf)
 
 
 def test_registered_and_defaults() -> None:
-    m = registry.create("matcher", "seqslam")
-    assert isinstance(m, SeqSLAM)
+    assert isinstance(registry.create("matcher", "seqslam"), SeqSLAM)
+    m = registry.create("matcher", "openseqslam")
+    assert isinstance(m, OpenSeqSLAM)
     assert m.conf == {
-        "ds": 10, "vmin": 0.8, "vmax": 1.2, "vskip": 0.1, "contrast_window": 10, "rwindow": 10, "causal": False
+        "ds": 10, "vmin": 0.8, "vmax": 1.2, "vskip": 0.1, "contrast_window": 10, "rwindow": 10, "causal": False,
+        "score": "ratio",
     }
     # OpenSeqSLAM's five velocities 0.8 .. 1.2 give five distinct trajectories.
     assert len(m.chains) == 5
+
+
+# -- windows in metres, score definitions -------------------------------------------------
+def _line_geometry(n: int, spacing: float = 1.0, d_thresh: float = 5.0):
+    from lcdbench.matcher import MatchGeometry
+
+    xy = np.stack([np.arange(n) * spacing, np.zeros(n)], axis=1)
+    return MatchGeometry(xy, xy.copy(), d_thresh)
+
+
+def test_windows_in_metres_give_openseqslam_frames_at_1m_spacing() -> None:
+    rng = np.random.default_rng(3)
+    D = rng.random((60, 60)).astype(np.float32)
+    g = _line_geometry(60)
+    metres = SeqSLAM({"ds": "10m", "contrast_window": "10m", "rwindow": "10m", "score": "ratio"})
+    a = metres.match(D, geometry=g)
+    b = OpenSeqSLAM().match(D)
+    np.testing.assert_array_equal(a.pred_ref, b.pred_ref)
+    np.testing.assert_array_equal(a.score, b.score)
+    assert metres.resolved() == {"ds": 10, "contrast_window": 10, "rwindow": 10, "frame_spacing_m": 1.0}
+
+
+def test_windows_in_metres_follow_the_frame_spacing() -> None:
+    m = SeqSLAM({"ds": "40m", "contrast_window": "100m", "rwindow": "10m"})
+    m.match(np.ones((50, 50), np.float32), geometry=_line_geometry(50, spacing=0.5))
+    assert m.resolved()["ds"] == 80 and m.resolved()["contrast_window"] == 200 and m.resolved()["rwindow"] == 20
+
+
+def test_metres_without_geometry_and_bad_windows_are_errors() -> None:
+    with pytest.raises(LcdError, match="metres"):
+        SeqSLAM().match(np.ones((5, 5), np.float32))
+    for bad in ("ten", "-3m", 2.5, True):
+        with pytest.raises(ConfigError, match="ds"):
+            SeqSLAM({"ds": bad})
+    with pytest.raises(ConfigError, match="score"):
+        SeqSLAM({"score": "best"})
+
+
+def _neighbourhood_matrix(n: int = 120, planted=(30, 70), seed: int = 0) -> np.ndarray:
+    """Distances of a dense sequence: references within 4 frames of the query are all the same
+    place (low distance, the true match lowest); elsewhere noise, except planted queries whose
+    true row is flat noise and that have one isolated, moderately low wrong reference."""
+    rng = np.random.default_rng(seed)
+    D = 1.0 + 0.1 * rng.random((n, n))
+    for q in range(n):
+        base = 0.3 + 0.1 * rng.random()
+        for r in range(max(0, q - 4), min(n, q + 5)):
+            D[q, r] = base + 0.01 * abs(q - r)
+    for q in planted:
+        D[q, max(0, q - 4) : q + 5] = 1.0 + 0.1 * rng.random(len(range(max(0, q - 4), min(n, q + 5))))
+        D[q, (q + 40) % n] = 0.45
+    return D.astype(np.float32)
+
+
+def test_exclusion_window_score_ranks_true_neighbourhoods_above_planted_false() -> None:
+    planted = (30, 70)
+    D = _neighbourhood_matrix(planted=planted)
+    g = _line_geometry(len(D), spacing=1.0, d_thresh=5.0)
+    conf = {"ds": 0, "contrast_window": 0, "rwindow": 2}
+    narrow = SeqSLAM({**conf, "score": "ratio"}).match(D, geometry=g)
+    wide = SeqSLAM({**conf, "score": "ratio_dthresh"}).match(D, geometry=g)
+    true_q = np.array([q for q in range(10, 110) if q not in planted])
+    # The planted wrong matches are isolated, so they look distinctive to the narrow ratio ...
+    assert np.median(narrow.score[true_q]) < narrow.score[list(planted)].min()
+    # ... while the exclusion of d_thresh_m on each side ranks every true match above them.
+    assert wide.score[true_q].min() > wide.score[list(planted)].max()
+
+
+@pytest.mark.parametrize("score", ["ratio", "cost"])
+def test_scores_are_monotone_transforms_of_nearest(score: str) -> None:
+    """With ds 0 and no contrast enhancement SeqSLAM is single-frame matching: its scores must
+    rank queries exactly as `nearest`'s (same PR curve)."""
+    from sklearn.metrics import average_precision_score
+
+    from lcdbench.matchers.nearest import Nearest
+
+    rng = np.random.default_rng(5)
+    D = rng.random((80, 80)).astype(np.float32)
+    correct = rng.random(80) < 0.5
+    seq = SeqSLAM({"ds": 0, "contrast_window": 0, "rwindow": 10, "score": score}).match(D, geometry=_line_geometry(80))
+    near = Nearest({"score": "ratio" if score == "ratio" else "distance", "rwindow": 10}).match(D)
+    np.testing.assert_array_equal(seq.pred_ref, near.pred_ref)
+    assert average_precision_score(correct, seq.score) == pytest.approx(average_precision_score(correct, near.score))
+    np.testing.assert_array_equal(np.argsort(seq.score, kind="stable"), np.argsort(near.score, kind="stable"))

@@ -24,6 +24,27 @@ Steps (OpenSeqSLAM: doContrastEnhancement, doFindMatches):
    a monotone transform of it (same ranking, same PR curve). When no anchor lies outside the
    window (too few candidates) or second is 0, score = 0: no evidence of distinctiveness.
 
+Windows in metres. `ds`, `rwindow` and `contrast_window` take a frame count (an integer,
+OpenSeqSLAM's unit) or a length of travel such as "40m", converted per sequence into frames
+with the median spacing of the reference frames (`MatchGeometry.frame_spacing_m`): at 10 Hz
+and 5-12 m/s OpenSeqSLAM's 10 frames are only 5-12 m, a neighbourhood in which every
+reference is still the same place. The frame counts used are reported by `resolved()` (and
+land in result.json under `matcher_resolved`).
+
+Scores (`score`), all higher = more confident:
+
+- `"ratio"`: OpenSeqSLAM's 1 - best / second, second outside +-rwindow/2 frames (step 3);
+- `"ratio_dthresh"`: the same ratio, but the second best is the least cost among anchors
+  farther than max(d_thresh_m, rwindow in metres / 2) *on the ground plane* from the best
+  anchor (needs the geometry): a neighbouring reference, or a revisit of the same place,
+  that is itself a correct match can no longer be the "second best";
+- `"cost"`: -(best cost) / (query frames in the window), the absolute sequence cost, the
+  sequence analogue of `nearest`'s -distance.
+
+`seqslam` uses the defaults chosen by the matcher study in the committed report
+(`reports/sim/README.md`); `openseqslam` is the same matcher with OpenSeqSLAM's own
+frame-count defaults and ratio score.
+
 Differences from OpenSeqSLAM, all at the borders or in the candidate mask:
 
 - Contrast windows at the ends of the reference sequence are shifted inwards so that every
@@ -69,7 +90,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError, LcdError
-from ..matcher import Matcher, Matches
+from ..matcher import MatchGeometry, Matcher, Matches
 
 log = logging.getLogger(__name__)
 
@@ -165,14 +186,21 @@ def contrast_enhance(dist: np.ndarray, window: int, allowed: np.ndarray | None =
     return out, gmin
 
 
-def _best_and_second(cost: np.ndarray, half: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _best_and_second(
+    cost: np.ndarray, half: int, ref_xy: np.ndarray | None = None, radius_m: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per row: index of the least cost, that cost, and the least cost more than `half` columns
-    away from it. Overwrites `cost`."""
+    away from it (or, with `ref_xy`, farther than `radius_m` from it on the ground plane).
+    Overwrites `cost`."""
     rows = np.arange(cost.shape[0])
     best = np.argmin(cost, axis=1)
     best_val = cost[rows, best].astype(np.float64)
-    cols = np.clip(best[:, None] + np.arange(-half, half + 1)[None, :], 0, cost.shape[1] - 1)
-    cost[rows[:, None], cols] = np.inf
+    if ref_xy is None:
+        cols = np.clip(best[:, None] + np.arange(-half, half + 1)[None, :], 0, cost.shape[1] - 1)
+        cost[rows[:, None], cols] = np.inf
+    else:
+        d2 = np.square(ref_xy[None, :, 0] - ref_xy[best, 0:1]) + np.square(ref_xy[None, :, 1] - ref_xy[best, 1:2])
+        cost[d2 <= radius_m * radius_m] = np.inf
     second = cost.min(axis=1).astype(np.float64)
     return best, best_val, second
 
@@ -185,50 +213,72 @@ def _ratio_score(best: np.ndarray, second: np.ndarray) -> np.ndarray:
     return np.clip(score, 0.0, 1.0)
 
 
+SCORES = ("ratio", "ratio_dthresh", "cost")
+_WINDOWS = ("ds", "contrast_window", "rwindow")
+
+
+def parse_window(key: str, value: Any) -> tuple[int | None, float | None]:
+    """A window given as frames (int >= 0) or metres ("40m", >= 0): (frames, None) or (None, metres)."""
+    if isinstance(value, int) and not isinstance(value, bool) and value >= 0:
+        return value, None
+    if isinstance(value, str) and value.strip().endswith("m"):
+        try:
+            m = float(value.strip()[:-1])
+        except ValueError:
+            m = -1.0
+        if np.isfinite(m) and m >= 0:
+            return None, m
+    raise ConfigError(f"matcher 'seqslam': {key} must be frames (an integer >= 0) or metres like '40m', got {value!r}")
+
+
 class SeqSLAM(Matcher):
-    """SeqSLAM sequence matcher (OpenSeqSLAM defaults); see the module docstring for the exact
-    definitions of the match, the score (1 - best / second best, higher = more confident) and
-    the border and mask handling."""
+    """SeqSLAM sequence matcher; windows in frames or metres, three score definitions (module
+    docstring). The defaults come from the matcher study of the committed report."""
 
     name = "seqslam"
     default_conf: dict[str, Any] = {
-        "ds": 10,
+        "ds": "40m",
         "vmin": 0.8,
         "vmax": 1.2,
         "vskip": 0.1,
-        "contrast_window": 10,
-        "rwindow": 10,
+        "contrast_window": "100m",
+        "rwindow": "10m",
+        "score": "cost",
         "causal": False,
     }
 
     def _init(self, conf: dict[str, Any]) -> None:
-        def integer(key: str) -> int:
-            v = conf[key]
-            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
-                raise ConfigError(f"matcher 'seqslam': {key} must be an integer >= 0, got {v!r}")
-            return v
-
         def number(key: str) -> float:
             v = conf[key]
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v) or v <= 0:
                 raise ConfigError(f"matcher 'seqslam': {key} must be a number > 0, got {v!r}")
             return float(v)
 
-        self.ds = integer("ds")
-        self.contrast_window = integer("contrast_window")
-        self.rwindow = integer("rwindow")
+        self._windows = {key: parse_window(key, conf[key]) for key in _WINDOWS}
         vmin, vmax, vskip = number("vmin"), number("vmax"), number("vskip")
         if vmax < vmin:
             raise ConfigError(f"matcher 'seqslam': vmax ({vmax}) must be >= vmin ({vmin})")
         if not isinstance(conf["causal"], bool):
             raise ConfigError(f"matcher 'seqslam': causal must be true or false, got {conf['causal']!r}")
+        if conf["score"] not in SCORES:
+            raise ConfigError(f"matcher 'seqslam': score must be one of {SCORES}, got {conf['score']!r}")
         n_v = int(np.floor((vmax - vmin) / vskip + 1e-9)) + 1
         self.velocities = vmin + vskip * np.arange(n_v)
+        self.score_kind = conf["score"]
+        self._geometry = None
+        self._resolved: dict[str, Any] = {}
+        if all(frames is not None for frames, _ in self._windows.values()):
+            self._setup({k: f for k, (f, _) in self._windows.items()})
+
+    def _setup(self, frames: dict[str, int]) -> None:
+        self.ds = int(frames["ds"])
+        self.contrast_window = int(frames["contrast_window"])
+        self.rwindow = int(frames["rwindow"])
         k = np.arange(self.ds + 1)
         # Offsets floor(k v); the epsilon keeps products such as 5 * 1.2 from flooring to 5.
         offsets = np.floor(k[None, :] * self.velocities[:, None] + 1e-9).astype(np.int64)
         offsets = np.unique(offsets, axis=0)  # velocities with identical trajectories: once
-        self.centre = self.ds if conf["causal"] else self.ds // 2
+        self.centre = self.ds if self.conf["causal"] else self.ds // 2
         c = self.centre
         self.rel = offsets - offsets[:, c : c + 1]  # reference offset from the anchor, per k
         self.pad_left = int(max(0, -self.rel.min()))
@@ -242,6 +292,36 @@ class SeqSLAM(Matcher):
             )
             for rel in self.rel
         ]
+
+    def _prepare(self, geometry: MatchGeometry | None) -> None:
+        self._geometry = geometry
+        metres = {k: m for k, (f, m) in self._windows.items() if m is not None}
+        if self.score_kind == "ratio_dthresh" and geometry is None:
+            raise LcdError("seqslam: score 'ratio_dthresh' needs the frames' positions (match geometry)")
+        spacing = None
+        if metres:
+            if geometry is None:
+                raise LcdError(f"seqslam: windows in metres ({', '.join(sorted(metres))}) need the frames' positions")
+            spacing = geometry.frame_spacing_m()
+            frames = {k: (f if m is None else int(round(m / spacing))) for k, (f, m) in self._windows.items()}
+            frames["ds"] = max(1, frames["ds"]) if self._windows["ds"][1] is not None else frames["ds"]
+            self._setup(frames)
+        self._resolved = {"ds": self.ds, "contrast_window": self.contrast_window, "rwindow": self.rwindow}
+        if spacing is not None:
+            self._resolved["frame_spacing_m"] = round(spacing, 4)
+        if self.score_kind == "ratio_dthresh":
+            self._resolved["exclusion_m"] = round(self._exclusion_m(), 4)
+
+    def _exclusion_m(self) -> float:
+        g = self._geometry
+        rw_m = self._windows["rwindow"][1]
+        if rw_m is None:
+            rw_m = self.rwindow * g.frame_spacing_m()
+        return max(float(g.d_thresh_m or 0.0), rw_m / 2.0)
+
+    def resolved(self) -> dict[str, Any]:
+        """Frame counts (and frame spacing) the last match used."""
+        return dict(self._resolved)
 
     # -- trajectory costs of one block of queries -------------------------------------------
     def _block_costs(
@@ -346,13 +426,16 @@ class SeqSLAM(Matcher):
         second = np.empty(nq)
         lone_rows: dict[int, np.ndarray] = {}
         half = self.rwindow // 2
+        spatial = {}
+        if self.score_kind == "ratio_dthresh":
+            spatial = {"ref_xy": np.asarray(self._geometry.ref_xy, np.float64), "radius_m": self._exclusion_m()}
         for q0 in range(0, nq, B):
             if q0:
                 window[:ds] = window[B : B + ds]
                 gmin = min(gmin, self._fill(dist, allowed, present, q0 + ds, window[ds:]))
             b = min(B, nq - q0)
             cost = self._block_costs(window, b, nr, bufs, total, tmp)
-            bb, bv, sv = _best_and_second(cost, half)
+            bb, bv, sv = _best_and_second(cost, half, **spatial)
             best[q0 : q0 + b], best_val[q0 : q0 + b], second[q0 : q0 + b] = bb, bv, sv
             for i in np.nonzero(present[q0 : q0 + b] & ~np.isfinite(bv))[0]:
                 # No finite trajectory: keep the query's own enhanced row for the fallback.
@@ -361,15 +444,28 @@ class SeqSLAM(Matcher):
         # The shift of step 1 (minimum 0) adds -gmin per query frame present in the window.
         cum = np.concatenate([[0], np.cumsum(present)])
         q = np.arange(nq)
-        shift = (cum[np.minimum(q - c + ds + 1, nq)] - cum[np.clip(q - c, 0, nq)]) * gmin
-        score_all = _ratio_score(best_val - shift, second - shift)
+        frames_in_window = cum[np.minimum(q - c + ds + 1, nq)] - cum[np.clip(q - c, 0, nq)]
+        shift = frames_in_window * gmin
+        if self.score_kind == "cost":
+            with np.errstate(invalid="ignore", divide="ignore"):
+                score_all = -(best_val - shift) / np.maximum(frames_in_window, 1)
+        else:
+            score_all = _ratio_score(best_val - shift, second - shift)
         ok = present & np.isfinite(best_val)
         pred[ok] = best[ok]
         score[ok] = score_all[ok]
         if lone_rows:
             log.debug("seqslam: %d queries matched on their own row (no finite trajectory)", len(lone_rows))
             idx = np.array(sorted(lone_rows))
-            bb, bv, sv = _best_and_second(np.stack([lone_rows[i] for i in idx]), half)
+            bb, bv, sv = _best_and_second(np.stack([lone_rows[i] for i in idx]), half, **spatial)
             pred[idx] = bb
-            score[idx] = _ratio_score(bv - gmin, sv - gmin)
+            score[idx] = -(bv - gmin) if self.score_kind == "cost" else _ratio_score(bv - gmin, sv - gmin)
         return Matches(pred, score)
+
+
+class OpenSeqSLAM(SeqSLAM):
+    """SeqSLAM with OpenSeqSLAM's own defaults: windows in frames (ds 10, contrast window 10,
+    Rwindow 10), ratio score."""
+
+    name = "openseqslam"
+    default_conf: dict[str, Any] = {**SeqSLAM.default_conf, "ds": 10, "contrast_window": 10, "rwindow": 10, "score": "ratio"}

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from lcdbench.matchers.nearest import Nearest
-from lcdbench.matchers.seqslam import SeqSLAM
+from lcdbench.matchers.seqslam import OpenSeqSLAM, SeqSLAM
 
 N = 4541
 
@@ -35,13 +35,13 @@ def revisit_mask() -> np.ndarray:
 
 @pytest.mark.parametrize("causal", [False, True], ids=["centred", "causal"])
 def test_seqslam_4541(benchmark, dist: np.ndarray, causal: bool) -> None:
-    m = SeqSLAM({"causal": causal})
+    m = OpenSeqSLAM({"causal": causal})
     out = benchmark.pedantic(m.match, args=(dist,), rounds=3, iterations=1, warmup_rounds=0)
     assert np.mean(out.pred_ref == np.arange(N)) > 0.9
 
 
 def test_seqslam_4541_revisit_mask(benchmark, dist: np.ndarray, revisit_mask: np.ndarray) -> None:
-    m = SeqSLAM()
+    m = OpenSeqSLAM()
     out = benchmark.pedantic(m.match, args=(dist, revisit_mask), rounds=3, iterations=1, warmup_rounds=0)
     has = revisit_mask.any(1)
     assert np.all(revisit_mask[np.nonzero(has)[0], out.pred_ref[has]])

@@ -1,0 +1,163 @@
+"""The matcher study: one descriptor's distance matrices, many matchers, the same metrics.
+
+Maps, features and distances are computed once per (descriptor, protocol, sequence) with the
+pipeline's own code (`pipeline.sequence_distances`); each matcher variant then matches them and
+is scored with the same metrics as `lcdbench run` (pooled over the sequences). So the study
+isolates what the matcher does to a descriptor's quality. `VARIANTS` is the default set:
+`nearest`, OpenSeqSLAM's defaults, and SeqSLAM's sequence length (metres) x score sweep with
+the contrast window at its chosen default, a contrast-window sweep, and the causal (online)
+variant of both.
+"""
+
+from __future__ import annotations
+
+import logging
+import warnings
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import registry
+from .frames import HeadSequence
+from .protocol import Protocol
+
+log = logging.getLogger(__name__)
+
+#: Sequence lengths (metres of travel) of the sweep; 0 = single frame.
+DS_SWEEP_M = (0, 10, 20, 40, 80)
+SCORE_SWEEP = ("ratio", "ratio_dthresh", "cost")
+CONTRAST_SWEEP = (0, "10m", "25m", "100m", "200m")
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A named matcher configuration of the study."""
+
+    label: str
+    matcher: str
+    conf: tuple[tuple[str, Any], ...] = ()
+    ds_m: float | None = None
+    score: str | None = None
+    contrast: Any = None
+
+    def make(self):
+        """The matcher plugin."""
+        return registry.create("matcher", self.matcher, dict(self.conf))
+
+
+def default_variants() -> list[Variant]:
+    """nearest, openseqslam, the ds x score sweep and the contrast-window sweep."""
+    out = [Variant("nearest", "nearest"), Variant("openseqslam (10/10/10 frames, ratio)", "openseqslam")]
+    for score in SCORE_SWEEP:
+        for ds in DS_SWEEP_M:
+            conf = {"ds": f"{ds}m", "score": score}
+            out.append(Variant(f"seqslam ds={ds}m score={score}", "seqslam", tuple(conf.items()), ds_m=ds, score=score))
+    for cw in CONTRAST_SWEEP:
+        conf = {"contrast_window": cw}
+        out.append(Variant(f"seqslam contrast={cw}", "seqslam", tuple(conf.items()), contrast=cw))
+    out.append(Variant("seqslam causal (defaults, online)", "seqslam", (("causal", True),)))
+    out.append(Variant("openseqslam causal", "openseqslam", (("causal", True),)))
+    return out
+
+
+def run_study(
+    descriptors: list[str],
+    protocols: list[Protocol],
+    dataset: str = "sim",
+    sequences: dict[str, tuple[str, ...]] | None = None,
+    variants: list[Variant] | None = None,
+    frames: int | None = None,
+) -> list[dict[str, Any]]:
+    """Rows (descriptor, protocol, variant, metrics) of the study; see the module docstring.
+    `sequences` maps a protocol name to its sequences (default: the protocol's test ones)."""
+    from .metrics import lcd_metrics
+    from .pipeline import match_sequence, sequence_distances
+    from .progress import progress
+
+    variants = variants or default_variants()
+    ds = registry.create_dataset(dataset)
+    rows: list[dict[str, Any]] = []
+    for dname in descriptors:
+        descriptor = registry.create("descriptor", dname)
+        for protocol in protocols:
+            seqs = (sequences or {}).get(protocol.name) or tuple(protocol.test_sequences)
+            sds = []
+            for s in seqs:
+                seq = ds.open(s)
+                if frames is not None:
+                    seq = HeadSequence(seq, frames)
+                sds.append(sequence_distances(seq, protocol, descriptor))
+            for v in progress(variants, desc=f"study {dname} {protocol.name}", unit="matcher"):
+                matcher = v.make()
+                parts = [match_sequence(sd, protocol, matcher)[0] for sd in sds]
+                arrays = {k: np.concatenate([p[k] for p in parts]) for k in ("score", "correct", "has_true_match")}
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    m = lcd_metrics(arrays["score"], arrays["correct"], arrays["has_true_match"])
+                rows.append({
+                    "descriptor": dname, "protocol": protocol.name, "sequences": list(seqs), "variant": v.label,
+                    "matcher": v.matcher, "conf": dict(v.conf), "ds_m": v.ds_m, "score": v.score,
+                    "contrast": v.contrast, "metrics": m,
+                })
+                log.info("%s %s %s: %s", dname, protocol.name, v.label, m.get("max_f1"))
+    return rows
+
+
+def recall(m: dict[str, Any]) -> float:
+    """Recall at 100% precision, paper convention."""
+    return float(m["recall_at_100p"]["paper"])
+
+
+def study_markdown(rows: list[dict[str, Any]]) -> str:
+    """One table per (descriptor, protocol): every variant's R@100P (paper / strict), max F1, AUC."""
+    out = []
+    keys = list(dict.fromkeys((r["descriptor"], r["protocol"]) for r in rows))
+    for d, p in keys:
+        sel = [r for r in rows if (r["descriptor"], r["protocol"]) == (d, p)]
+        out.append(f"#### {d}, {p} (sequences {', '.join(sel[0]['sequences'])}; SIMULATED)\n")
+        out.append("| matcher | R@100P paper | R@100P strict | max F1 | ROC AUC |")
+        out.append("| --- | --- | --- | --- | --- |")
+        for r in sel:
+            m = r["metrics"]
+            out.append(
+                f"| {r['variant']} | {100 * recall(m):.1f}% | {100 * m['recall_at_100p']['strict']:.1f}% "
+                f"| {m['max_f1']:.3f} | {m['roc_auc']:.3f} |"
+            )
+        out.append("")
+    return "\n".join(out)
+
+
+def study_figure(rows: list[dict[str, Any]], path) -> None:
+    """R@100P and max F1 against the sequence length, one line per score, a panel column per
+    (descriptor, protocol); nearest and openseqslam as horizontal lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = list(dict.fromkeys((r["descriptor"], r["protocol"]) for r in rows))
+    fig, axes = plt.subplots(2, len(keys), figsize=(3.4 * len(keys), 6.2), squeeze=False)
+    for j, (d, p) in enumerate(keys):
+        sel = [r for r in rows if (r["descriptor"], r["protocol"]) == (d, p)]
+        for i, (metric, label) in enumerate(((recall, "R@100P (paper)"), (lambda m: m["max_f1"], "max F1"))):
+            ax = axes[i][j]
+            for score in SCORE_SWEEP:
+                pts = sorted((r["ds_m"], metric(r["metrics"])) for r in sel if r["score"] == score and r["ds_m"] is not None)
+                if pts:
+                    ax.plot(*zip(*pts), marker="o", label=f"seqslam {score}")
+            for r in sel:
+                if r["matcher"] in ("nearest", "openseqslam"):
+                    ax.axhline(metric(r["metrics"]), ls="--" if r["matcher"] == "nearest" else ":",
+                               color="k" if r["matcher"] == "nearest" else "grey", label=r["matcher"])
+            ax.set_xlabel("sequence length ds (m)")
+            ax.set_ylabel(label)
+            ax.set_ylim(0, 1.02)
+            ax.grid(alpha=0.3)
+            if i == 0:
+                ax.set_title(f"{d}, {p}", fontsize=9)
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle("Matcher study (SIMULATED data): what sequence matching does to each descriptor", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
