@@ -2,8 +2,12 @@
 
 Two phases: first every map set the grid needs is computed into the cache, one pass per
 sequence for all viewpoint sets at once; then the cells (features, matching, metrics) run. A cell
-is finished when its result.json exists and loads; result.json is written atomically and last,
-so a killed bench resumes with exactly the unfinished cells.
+is finished when its result.json exists, loads, and records the fingerprint this cell wants now
+(pipeline.fingerprint_fields: config, weights hashes, sequence identities, version); a cell
+whose stored fingerprint differs is *stale* (other frames, retrained weights, another simulator
+version, ...) and is rerun in place, and the bench says which cells were stale and why.
+result.json is written atomically and last, so a killed bench resumes with exactly the
+unfinished cells.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ from .errors import ConfigError, DataError, LcdError
 from .executors import Executor
 from .locks import claim
 from .maps import INPUTS, MapSpec
-from .pipeline import RunConfig, dataset_tag, run, run_name
+from .pipeline import RunConfig, default_run_dir, fingerprint, fingerprint_fields, run, run_name
 from .protocol import Protocol
 from .result import Result
 from .threads import one_blas_thread
@@ -38,11 +42,20 @@ class Cell:
     sequences: tuple[str, ...] = ()
     frames: int | None = None
     command: str | None = None
+    descriptor_conf: tuple[tuple[str, Any], ...] = ()
+    matcher_conf: tuple[tuple[str, Any], ...] = ()
 
     @property
     def label(self) -> str:
         """Short name for progress and errors."""
-        return run_name(self.descriptor, self.protocol, self.matcher)
+        name = run_name(self.descriptor, self.protocol, self.matcher)
+        return name + (f" [{Path(self.out_dir).name.rsplit('__', 1)[-1]}]" if self.descriptor_conf or self.matcher_conf else "")
+
+    def config(self) -> RunConfig:
+        """The run configuration of this cell."""
+        return RunConfig(descriptor=self.descriptor, protocol=self.protocol, dataset=self.dataset,
+                         sequences=self.sequences, matcher=self.matcher, frames=self.frames,
+                         descriptor_conf=dict(self.descriptor_conf), matcher_conf=dict(self.matcher_conf))
 
 
 @dataclass(frozen=True)
@@ -68,6 +81,7 @@ class BenchOutcome:
     finished_before: list[str] = field(default_factory=list)
     ran: list[str] = field(default_factory=list)
     failed: dict[str, str] = field(default_factory=dict)
+    stale: dict[str, str] = field(default_factory=dict)
 
 
 def expand_descriptors(spec: str) -> list[str]:
@@ -85,29 +99,60 @@ def expand_descriptors(spec: str) -> list[str]:
 
 def grid(
     descriptors: list[str], protocols: list[Protocol], seeds: int, out: str | Path,
-    dataset: str = defaults.DATASET, matcher: str = defaults.MATCHER,
+    dataset: str = defaults.DATASET, matcher: str | list[str] = defaults.MATCHER,
     sequences: tuple[str, ...] = (), frames: int | None = None, command: str | None = None,
+    descriptor_conf: dict[str, Any] | None = None, matcher_conf: dict[str, Any] | None = None,
 ) -> list[Cell]:
-    """Every cell of the grid with its run folder under `out/<dataset>/`."""
+    """Every cell of the grid (descriptor x protocol x seed x matcher) with its run folder under
+    `out/<dataset>/`, named as `lcdbench run` names it. Protocols without noise (nothing for a
+    seed to change) get one seed."""
     if seeds < 1:
         raise ConfigError(f"--seeds must be >= 1, got {seeds}")
-    root = Path(out) / dataset_tag(dataset)
+    matchers = [matcher] if isinstance(matcher, str) else list(matcher)
+    dconf = tuple(sorted((descriptor_conf or {}).items()))
+    mconf = tuple(sorted((matcher_conf or {}).items()))
     cells = []
     for p in protocols:
-        for k in range(seeds):
+        for k in range(seeds if p.is_noisy else 1):
             pk = p.with_seed(p.seed + k)
-            for d in descriptors:
-                cells.append(Cell(d, pk, dataset, matcher, str(root / run_name(d, pk, matcher)), sequences, frames, command))
+            for m in matchers:
+                for d in descriptors:
+                    c = Cell(d, pk, dataset, m, "", sequences, frames, command, dconf, mconf)
+                    folder = default_run_dir(c.config(), out)
+                    cells.append(Cell(d, pk, dataset, m, str(folder), sequences, frames, command, dconf, mconf))
     return cells
 
 
-def is_finished(cell: Cell) -> bool:
-    """Whether the cell's run folder holds a complete, loadable result."""
+def wanted_fingerprint(cell: Cell) -> tuple[str, dict[str, Any]]:
+    """The fingerprint (and its fields) a finished run of this cell must record."""
+    fields = fingerprint_fields(cell.config())
+    return fingerprint(fields), fields
+
+
+def staleness(cell: Cell) -> str | None:
+    """None when the cell's folder holds a complete result with the wanted fingerprint; else
+    why not ('missing', or which fingerprint fields differ)."""
     try:
-        Result.load(cell.out_dir, arrays=False)
+        got = Result.load(cell.out_dir, arrays=False)
     except DataError:
-        return False
-    return (Path(cell.out_dir) / "arrays.npz").exists()
+        return "missing"
+    if not (Path(cell.out_dir) / "arrays.npz").exists():
+        return "missing"
+    want, fields = wanted_fingerprint(cell)
+    if got.info.get("fingerprint") == want:
+        return None
+    old = got.info.get("fingerprint_fields") or {}
+    diff = sorted(k for k in fields if old.get(k) != fields[k])
+    if "config" in diff and isinstance(old.get("config"), dict):
+        diff = [k for k in diff if k != "config"] + [
+            f"config.{k}" for k in sorted(fields["config"]) if old["config"].get(k) != fields["config"][k]
+        ]
+    return "stale: " + (", ".join(diff) if diff else "no fingerprint recorded")
+
+
+def is_finished(cell: Cell) -> bool:
+    """Whether the cell's run folder holds a complete, current result (see staleness)."""
+    return staleness(cell) is None
 
 
 def map_tasks(cells: list[Cell]) -> list[MapTask]:
@@ -148,9 +193,7 @@ def run_cell(cell: Cell) -> str:
         if not mine:
             log.info("cell %s was finished by another worker", cell.label)
             return cell.out_dir
-        config = RunConfig(descriptor=cell.descriptor, protocol=cell.protocol, dataset=cell.dataset,
-                           sequences=cell.sequences, matcher=cell.matcher, frames=cell.frames)
-        run(config, cell.out_dir, command=cell.command)
+        run(cell.config(), cell.out_dir, command=cell.command)
     return cell.out_dir
 
 
@@ -163,10 +206,14 @@ def run_grid(cells: list[Cell], executor: Executor, precompute_maps: bool = True
     outcome = BenchOutcome()
     todo = []
     for c in cells:
-        if is_finished(c):
+        why = staleness(c)
+        if why is None:
             outcome.finished_before.append(c.label)
         else:
             todo.append(c)
+            if why != "missing":
+                outcome.stale[c.label] = why
+                log.warning("cell %s is %s: rerunning it", c.label, why)
     if outcome.finished_before:
         log.info("%d of %d cells already finished", len(outcome.finished_before), len(cells))
     tasks: list[Any] = map_tasks(todo) if (precompute_maps and todo) else []

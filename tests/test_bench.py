@@ -14,7 +14,7 @@ FRAMES = 30
 
 
 def _cells(out: Path) -> list[bench.Cell]:
-    return bench.grid(["sad"], expand_protocols("T0_R0,T1_R1"), seeds=2, out=out, sequences=("00",),
+    return bench.grid(["sad"], expand_protocols("T1_R0.1,T1_R1"), seeds=2, out=out, sequences=("00",),
                       frames=FRAMES, matcher="nearest")
 
 
@@ -23,6 +23,27 @@ def test_grid_shape(tmp_path: Path) -> None:
     assert len(cells) == 4
     assert len({c.out_dir for c in cells}) == 4
     assert {c.protocol.seed for c in cells} == {0, 1}
+    # a protocol without noise has nothing for a seed to change: one cell; matchers multiply
+    two = bench.grid(["sad"], expand_protocols("T0_R0"), seeds=3, out=tmp_path, matcher=["seqslam", "nearest"])
+    assert [(c.protocol.seed, c.matcher) for c in two] == [(0, "seqslam"), (0, "nearest")]
+
+
+def test_stale_cells_rerun_with_the_reason(tmp_path: Path) -> None:
+    """`bench -n 30` then `bench -n 40` must not keep the 30-frame result (issue 15)."""
+    cells = bench.grid(["sad"], expand_protocols("T1_R1"), 1, tmp_path, sequences=("00",), frames=FRAMES, matcher="nearest")
+    bench.run_grid(cells, InlineExecutor())
+    longer = bench.grid(["sad"], expand_protocols("T1_R1"), 1, tmp_path, sequences=("00",), frames=FRAMES + 10,
+                        matcher="nearest")
+    # --frames is part of the folder name (like `run`); the same folder with other frames is stale
+    stale = [bench.Cell(**{**c.__dict__, "out_dir": cells[0].out_dir}) for c in longer]
+    why = bench.staleness(stale[0])
+    assert why is not None and "config.frames" in why
+    outcome = bench.run_grid(stale, InlineExecutor())
+    assert list(outcome.stale) == [stale[0].label] and outcome.ran == [stale[0].label]
+    from lcdbench.result import Result
+
+    assert Result.load(cells[0].out_dir, arrays=False).info["n_frames"] == {"00": FRAMES + 10}
+    assert bench.is_finished(stale[0])
 
 
 def test_resume_after_interruption(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

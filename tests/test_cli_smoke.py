@@ -31,7 +31,9 @@ def test_bench_local_and_resume(tmp_path: Path) -> None:
     assert res.exit_code == 0, res.output
     assert "2 cells: 0 finished before, 2 run now, 0 failed" in res.output
     runs = sorted((tmp_path / "sim").iterdir())
-    assert [r.name for r in runs] == ["sad__T0_R0__nearest__seed0", "sad__T1_R0.1__nearest__seed0"]
+    # named as `lcdbench run -s 00 -n 30` names them (the digest encodes the sequences and frames)
+    assert [r.name.rsplit("__", 1)[0] for r in runs] == ["sad__T0_R0__nearest__seed0", "sad__T1_R0.1__nearest__seed0"]
+    assert len({r.name.rsplit("__", 1)[1] for r in runs}) == 1
     assert json.loads((runs[0] / "result.json").read_text())["metrics"]["recall_at_100p"]["paper"] == 1.0
     res = CliRunner().invoke(cli, args)
     assert res.exit_code == 0 and "2 finished before, 0 run now" in res.output

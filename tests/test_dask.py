@@ -22,7 +22,7 @@ from lcdbench.locks import LOCK_NAME  # noqa: E402
 from lcdbench.protocol import expand_protocols  # noqa: E402
 
 FRAMES = 30
-GRID_ARGS = ["--descriptors", "sad", "--protocols", "T0_R0,T1_R1", "--seeds", "2", "--sequence", "00",
+GRID_ARGS = ["--descriptors", "sad", "--protocols", "T1_R0.1,T1_R1", "--seeds", "2", "--sequence", "00",
              "--frames", str(FRAMES), "--matcher", "nearest"]
 
 
@@ -46,7 +46,7 @@ def executor(cluster):
 
 
 def _cells(out: Path) -> list[bench.Cell]:
-    return bench.grid(["sad"], expand_protocols("T0_R0,T1_R1"), seeds=2, out=out, sequences=("00",),
+    return bench.grid(["sad"], expand_protocols("T1_R0.1,T1_R1"), seeds=2, out=out, sequences=("00",),
                       frames=FRAMES, matcher="nearest")
 
 

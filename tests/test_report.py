@@ -90,3 +90,48 @@ def test_notes_and_command_are_included(tmp_path: Path) -> None:
                        command="lcdbench report x -o r.md").read_text()
     assert "## Discussion\n\nMix wins here." in text
     assert "lcdbench report x -o r.md" in text
+
+
+def _copy_run(src: Path, dst: Path, edit) -> None:
+    shutil.copytree(src, dst)
+    p = dst / "result.json"
+    d = json.loads(p.read_text())
+    edit(d)
+    p.write_text(json.dumps(d))
+
+
+def test_other_matchers_and_controls_are_rows_never_seeds(tmp_path: Path) -> None:
+    """A nearest run beside seqslam runs of the same cell is its own row, not a third seed."""
+    runs = tmp_path / "runs"
+    shutil.copytree(GOLDEN_RUNS, runs)
+    src = next(p for p in sorted(runs.iterdir()) if p.name.startswith("sad__T1_R1__"))
+
+    def to_nearest(d):
+        d["matcher"] = "nearest"
+
+    def to_untrained(d):
+        d["config"] = {"descriptor_conf": {"weights": "untrained"}}
+
+    _copy_run(src, runs / "copy_nearest", to_nearest)
+    _copy_run(src, runs / "copy_untrained", to_untrained)
+    agg = aggregate(__import__("lcdbench.reporting.collect", fromlist=["long_table"]).long_table(load_runs([runs])))
+    cell = agg[agg.protocol == "T1_R1"].set_index("descriptor")["n_seeds"].to_dict()
+    assert cell["sad · seqslam"] == 2
+    assert cell["sad · nearest"] == 1
+    assert cell["sad (untrained) · seqslam"] == 1
+
+
+def test_runs_that_differ_beyond_the_seed_are_refused(tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    shutil.copytree(GOLDEN_RUNS, runs)
+    src = next(p for p in sorted(runs.iterdir()) if p.name.startswith("sad__T1_R1__"))
+
+    def other_frames(d):
+        d["config"] = {"frames": 999}
+        d["seed"] = 7
+
+    _copy_run(src, runs / "copy_frames", other_frames)
+    from lcdbench.errors import DataError
+
+    with pytest.raises(DataError, match=r"differ in config\.frames"):
+        load_runs([runs])

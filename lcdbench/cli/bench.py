@@ -22,12 +22,16 @@ from ._common import dataset_option
                    "Default: local, or dask when --scheduler is given.")
 @click.option("--scheduler", metavar="ADDRESS", default=None,
               help="Address of a running dask scheduler (tcp://host:port); without it --executor dask starts a LocalCluster.")
-@click.option("--matcher", "-m", default=defaults.MATCHER, show_default=True, help="Matcher plugin name.")
+@click.option("--matcher", "-m", default=defaults.BENCH_MATCHERS, show_default=True,
+              help="Matcher plugin name(s), comma-separated: every cell runs under each.")
+@click.option("--set", "dsets", multiple=True, metavar="KEY=VALUE",
+              help="Descriptor parameter for every cell (repeatable), e.g. --set weights=untrained; values parse as JSON.")
+@click.option("--matcher-set", "msets", multiple=True, metavar="KEY=VALUE", help="Matcher parameter for every cell (repeatable).")
 @click.option("--sequence", "-s", "sequences", multiple=True, help="Sequence id (repeatable); default: each protocol's test sequences.")
 @click.option("--frames", "-n", type=int, default=None, help="Use only the first N frames of each sequence (quick grids).")
 @click.option("--out", "-o", type=click.Path(file_okay=False), default=defaults.RESULTS_DIR, show_default=True, help="Results folder.")
 def command(descriptors: str, protocols: str, dataset: str, seeds: int, jobs: int, executor: str | None,
-            scheduler: str | None, matcher: str, sequences: tuple[str, ...], frames: int | None, out: str) -> None:
+            scheduler: str | None, matcher: str, dsets: tuple[str, ...], msets: tuple[str, ...], sequences: tuple[str, ...], frames: int | None, out: str) -> None:
     """Run the descriptor x protocol x seed grid, one run folder per cell.
 
     Killing it and running the same command again computes only the unfinished cells. Maps are
@@ -46,8 +50,12 @@ def command(descriptors: str, protocols: str, dataset: str, seeds: int, jobs: in
         raise LcdError("--scheduler needs --executor dask")
     if executor == "dask":
         out = os.path.abspath(out)  # workers may run elsewhere, in another folder
+    from ._common import parse_settings
+
+    matchers = [m.strip() for m in matcher.split(",") if m.strip()]
     cells = grid(expand_descriptors(descriptors), expand_protocols(protocols), seeds, out,
-                 dataset=dataset, matcher=matcher, sequences=tuple(sequences), frames=frames, command=INVOCATION)
+                 dataset=dataset, matcher=matchers, sequences=tuple(sequences), frames=frames, command=INVOCATION,
+                 descriptor_conf=parse_settings(dsets, "--set"), matcher_conf=parse_settings(msets, "--matcher-set"))
     if executor == "dask":
         from ..executors_dask import DaskExecutor
 
@@ -57,8 +65,11 @@ def command(descriptors: str, protocols: str, dataset: str, seeds: int, jobs: in
         ex = local_executor(jobs)
     with ex:
         outcome = run_grid(cells, ex)
+    for label, why in outcome.stale.items():
+        click.echo(f"rerun {label}: {why}", err=True)
     click.echo(f"{len(cells)} cells: {len(outcome.finished_before)} finished before, "
                f"{len(outcome.ran)} run now, {len(outcome.failed)} failed; results in {out}")
     if outcome.failed:
-        first = next(iter(outcome.failed.items()))
-        raise LcdError(f"{len(outcome.failed)} cell(s) failed, e.g. {first[0]}: {first[1]} (rerun to retry them)")
+        for label, why in outcome.failed.items():
+            click.echo(f"failed {label}: {why}", err=True)
+        raise LcdError(f"{len(outcome.failed)} cell(s) failed (listed above; rerun to retry them)")

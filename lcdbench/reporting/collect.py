@@ -1,7 +1,15 @@
-"""Find saved runs and aggregate their metrics over noise seeds (pandas)."""
+"""Find saved runs and aggregate their metrics over noise seeds (pandas).
+
+Runs are grouped by everything that determines them except the noise seed: a table row is a
+descriptor with its parameters (e.g. `mix (untrained)`) under one matcher with its parameters
+(`row_label`), and two runs of one row and protocol whose fingerprints differ in anything but
+the seed (other frames, weights, simulator version, ...) are refused with an error naming both
+runs and the field, never averaged.
+"""
 
 from __future__ import annotations
 
+import json
 import logging
 from pathlib import Path
 
@@ -36,8 +44,74 @@ def find_runs(paths: list[str | Path]) -> list[Path]:
 
 def load_runs(paths: list[str | Path]) -> list[Result]:
     """Every run found, loaded with its arrays; sorted by descriptor, protocol, seed."""
-    runs = [Result.load(p) for p in find_runs(paths)]
-    return sorted(runs, key=lambda r: (r.info["descriptor"], r.info["protocol"], r.info.get("seed", 0)))
+    runs = []
+    for p in find_runs(paths):
+        r = Result.load(p)
+        r.info["run_dir"] = str(p)
+        runs.append(r)
+    runs = sorted(runs, key=lambda r: (row_label(r.info), r.info["protocol"], r.info.get("seed", 0)))
+    check_poolable(runs)
+    return runs
+
+
+#: Matchers in table order; others follow alphabetically.
+MATCHER_ORDER = ("seqslam", "nearest", "openseqslam")
+
+
+def _conf_text(conf: dict) -> str:
+    return ", ".join(f"{k}={v}" for k, v in sorted(conf.items()))
+
+
+def descriptor_label(info: dict) -> str:
+    """`mix`, `mix (untrained)`, `sad [threads=1]`: the descriptor with its user parameters."""
+    conf = dict((info.get("config") or {}).get("descriptor_conf") or {})
+    label = info["descriptor"]
+    if conf.pop("weights", None) == "untrained":
+        label += " (untrained)"
+        conf.pop("untrained_seed", None) if conf.get("untrained_seed") == 0 else None
+    return f"{label} [{_conf_text(conf)}]" if conf else label
+
+
+def matcher_label(info: dict) -> str:
+    """The matcher with its user parameters, e.g. `seqslam` or `seqslam [ds=20m]`."""
+    conf = (info.get("config") or {}).get("matcher_conf") or {}
+    m = str(info.get("matcher"))
+    return f"{m} [{_conf_text(conf)}]" if conf else m
+
+
+def row_label(info: dict) -> str:
+    """A table row: descriptor label · matcher label."""
+    return f"{descriptor_label(info)} · {matcher_label(info)}"
+
+
+def _without_seed(info: dict) -> dict:
+    fields = info.get("fingerprint_fields") or {"config": info.get("config") or {}}
+    fields = json.loads(json.dumps(fields, default=str))
+    (fields.get("config") or {}).get("protocol", {}).pop("seed", None)
+    fields.get("config", {}).pop("command", None)
+    return fields
+
+
+def check_poolable(runs: list[Result]) -> None:
+    """DataError when two runs of one row and protocol differ in anything but the seed."""
+    first: dict[tuple, Result] = {}
+    for r in runs:
+        key = (row_label(r.info), r.info["protocol"])
+        if key not in first:
+            first[key] = r
+            continue
+        a, b = _without_seed(first[key].info), _without_seed(r.info)
+        if a != b:
+            diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+            if "config" in diff:
+                ca, cb = a.get("config", {}), b.get("config", {})
+                diff = [k for k in diff if k != "config"] + [
+                    f"config.{k}" for k in sorted(set(ca) | set(cb)) if ca.get(k) != cb.get(k)
+                ]
+            raise DataError(
+                f"runs {first[key].info.get('run_dir', '?')} and {r.info.get('run_dir', '?')} ({key[0]}, {key[1]}) "
+                f"differ in {', '.join(diff)}, not only in the seed: refusing to average them"
+            )
 
 
 def _f(x: object) -> float:
@@ -45,7 +119,8 @@ def _f(x: object) -> float:
 
 
 def long_table(runs: list[Result]):
-    """One row per run: descriptor, protocol, seed, dataset and the scalar metrics."""
+    """One row per run: its row label (as `descriptor`), protocol, seed, dataset, matcher and the
+    scalar metrics."""
     import pandas as pd
 
     rows = []
@@ -53,7 +128,7 @@ def long_table(runs: list[Result]):
         m, t = r.metrics, r.timings
         rec = m.get("recall_at_100p", {})
         rows.append({
-            "descriptor": r.info["descriptor"], "protocol": r.info["protocol"], "seed": r.info.get("seed", 0),
+            "descriptor": row_label(r.info), "protocol": r.info["protocol"], "seed": r.info.get("seed", 0),
             "dataset": r.info.get("dataset"), "matcher": r.info.get("matcher"),
             "recall_paper": _f(rec.get("paper")), "recall_strict": _f(rec.get("strict")),
             "roc_auc": _f(m.get("roc_auc")), "max_f1": _f(m.get("max_f1")),

@@ -24,8 +24,10 @@ def _pyplot():
     return plt
 
 
-def _pooled(runs: list[Result], descriptor: str, protocol: str) -> dict[str, np.ndarray] | None:
-    sel = [r for r in runs if r.info["descriptor"] == descriptor and r.info["protocol"] == protocol and r.arrays]
+def _pooled(runs: list[Result], label: str, protocol: str) -> dict[str, np.ndarray] | None:
+    from .collect import row_label
+
+    sel = [r for r in runs if row_label(r.info) == label and r.info["protocol"] == protocol and r.arrays]
     if not sel:
         return None
     keys = ("score", "correct", "has_true_match")
@@ -37,26 +39,34 @@ def pr_curves(runs: list[Result], out_dir: Path, simulated: bool) -> list[tuple[
     from ..metrics import pr_curve
 
     plt = _pyplot()
-    descs = _order(sorted({r.info["descriptor"] for r in runs}), DESCRIPTOR_ORDER)
+    from .collect import row_label
+
+    labels = _order(sorted({row_label(r.info) for r in runs}), DESCRIPTOR_ORDER)
+    matchers = list(dict.fromkeys(label.partition(" · ")[2] for label in labels))
     protos = _order(sorted({r.info["protocol"] for r in runs}), _PROTOCOL_ORDER)
     made = []
     for p in protos:
-        fig, ax = plt.subplots(figsize=(4.2, 3.6), dpi=_DPI)
-        for d in descs:
-            a = _pooled(runs, d, p)
-            if a is None:
-                continue
-            prec, rec, _ = pr_curve(a["score"], a["correct"], a["has_true_match"])
-            ax.plot(rec, prec, label=d, lw=1.4)
-        ax.set(xlim=(0, 1), ylim=(0, 1.02), xlabel="recall", ylabel="precision",
-               title=f"{p}" + (" (SIMULATED)" if simulated else ""))
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="lower left")
+        fig, axes = plt.subplots(1, len(matchers), figsize=(4.2 * len(matchers), 3.8), dpi=_DPI, squeeze=False)
+        for ax, m in zip(axes[0], matchers):
+            for label in labels:
+                if label.partition(" · ")[2] != m:
+                    continue
+                a = _pooled(runs, label, p)
+                if a is None:
+                    continue
+                prec, rec, _ = pr_curve(a["score"], a["correct"], a["has_true_match"])
+                d = label.partition(" · ")[0]
+                ax.plot(rec, prec, label=d, lw=1.4, ls="--" if "(untrained)" in d else "-")
+            ax.set(xlim=(0, 1), ylim=(0, 1.02), xlabel="recall", ylabel="precision",
+                   title=f"{p}, {m}" + (" (SIMULATED)" if simulated else ""))
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=6, loc="lower left")
         fig.tight_layout()
         name = f"pr_{p}.png"
         fig.savefig(out_dir / name)
         plt.close(fig)
-        made.append((f"PR curves under {p}, every descriptor, seeds pooled (as the paper's Fig. 6)", name))
+        made.append((f"PR curves under {p}, every descriptor, one panel per matcher, seeds pooled "
+                     "(as the paper's Fig. 6; dashed: untrained controls)", name))
     return made
 
 
@@ -66,7 +76,7 @@ def auc_bars(agg, out_dir: Path, simulated: bool) -> list[tuple[str, str]]:
     descs = _order(list(dict.fromkeys(agg["descriptor"])), DESCRIPTOR_ORDER)
     protos = _order(list(dict.fromkeys(agg["protocol"])), _PROTOCOL_ORDER)
     idx = {(r.descriptor, r.protocol): r for r in agg.itertuples()}
-    fig, ax = plt.subplots(figsize=(max(4.5, 1.1 * len(protos) + 1.5), 3.4), dpi=_DPI)
+    fig, ax = plt.subplots(figsize=(max(6, 0.35 * len(protos) * len(descs) + 2), 4.2), dpi=_DPI)
     w = 0.8 / max(1, len(descs))
     x = np.arange(len(protos))
     for k, d in enumerate(descs):
@@ -75,7 +85,7 @@ def auc_bars(agg, out_dir: Path, simulated: bool) -> list[tuple[str, str]]:
         ax.bar(x + (k - (len(descs) - 1) / 2) * w, vals, w, yerr=errs, label=d, capsize=2)
     ax.set_xticks(x, protos, fontsize=8)
     ax.set(ylim=(0, 1), ylabel="ROC AUC", title="ROC AUC" + (" (SIMULATED)" if simulated else ""))
-    ax.legend(fontsize=7, ncol=min(4, len(descs)), loc="lower right")
+    ax.legend(fontsize=6, ncol=min(4, len(descs)), loc="upper center", bbox_to_anchor=(0.5, -0.12))
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     fig.savefig(out_dir / "auc.png")

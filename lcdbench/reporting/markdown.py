@@ -22,7 +22,22 @@ def _sort_key(name: str) -> tuple:
     return (0, p.heading_rad, p.translation_m, name) if p is not None and p.mode == "viewpoint" else (1, 0, 0, name)
 
 
+def _row_key(label: str) -> tuple:
+    """Rows `descriptor[ (untrained)][ [params]] · matcher[ [params]]`: paper order of the
+    descriptor, trained before untrained, then the matcher order."""
+    from .collect import MATCHER_ORDER
+
+    desc, _, matcher = label.partition(" · ")
+    base = desc.split(" ")[0]
+    m = matcher.split(" ")[0]
+    di = DESCRIPTOR_ORDER.index(base) if base in DESCRIPTOR_ORDER else len(DESCRIPTOR_ORDER)
+    mi = MATCHER_ORDER.index(m) if m in MATCHER_ORDER else len(MATCHER_ORDER)
+    return (di, base, "(untrained)" in desc, desc, mi, matcher)
+
+
 def _order(values: list[str], preferred: tuple[str, ...]) -> list[str]:
+    if preferred is DESCRIPTOR_ORDER:
+        return sorted(values, key=_row_key)
     first = [v for v in preferred if v in values]
     return first + sorted((v for v in values if v not in preferred), key=_sort_key)
 
@@ -49,7 +64,7 @@ def pivot(agg, metric: str, scale: float = 1.0, digits: int = 3) -> tuple[list[s
             row.append("—" if r is None else _cell(getattr(r, f"{metric}_mean"), getattr(r, f"{metric}_std"),
                                                    r.n_seeds, scale, digits))
         rows.append(row)
-    return ["descriptor", *protos], rows
+    return ["descriptor · matcher", *protos], rows
 
 
 def _md_table(headers: list[str], rows: list[list[str]]) -> str:
@@ -59,6 +74,7 @@ def _md_table(headers: list[str], rows: list[list[str]]) -> str:
 
 
 def _paper_table(table: dict[str, dict[str, float]], descs: list[str], scale: float, digits: int) -> str | None:
+    descs = list(dict.fromkeys(d.split(" ")[0] for d in descs))
     rows = [[d, *(f"{scale * table[d][p]:.{digits}f}" for p in PAPER_PROTOCOLS)] for d in descs if d in table]
     return _md_table(["descriptor", *PAPER_PROTOCOLS], rows) if rows else None
 
@@ -129,8 +145,11 @@ def render(runs: list[Result], agg, figures: list[tuple[str, str]], notes: str |
     """The whole markdown report; `figures` are (caption, relative path) pairs, `notes` the
     author's discussion placed after the header."""
     descs = _order(list(dict.fromkeys(agg["descriptor"])), DESCRIPTOR_ORDER)
-    n_seeds = int(agg["n_seeds"].max()) if len(agg) else 0
-    seeds_note = f"mean ± std over {n_seeds} noise seeds" if n_seeds > 1 else "one noise seed"
+    counts = sorted({int(n) for n in agg["n_seeds"]}) if len(agg) else [0]
+    seeds_note = (f"mean ± std over {counts[0]} noise seeds per cell" if len(counts) == 1 and counts[0] > 1
+                  else "one noise seed per cell" if counts == [1]
+                  else f"mean ± std over the noise seeds of each cell (n = {', '.join(map(str, counts))}; "
+                       "the table 'Seeds per cell' gives each cell's n; protocols without noise have one)")
     out = header(runs, report_command)
     if notes:
         out += ["## Discussion", "", notes.strip(), ""]
@@ -141,6 +160,9 @@ def render(runs: list[Result], agg, figures: list[tuple[str, str]], notes: str |
         h, rows = pivot(agg, metric, scale, digits)
         return [f"## {title}", "", f"{note} — {ours}, {seeds_note}.", "", _md_table(h, rows), ""]
 
+    out += ["Rows are a descriptor under one matcher (`seqslam` with this version's defaults, `nearest` = "
+            "single-frame nearest neighbour, ...); `(untrained)` rows are the same networks at their seeded random "
+            "initialisation. Runs are averaged only over noise seeds, never across matchers or parameters.", ""]
     out += section("Recall at 100% precision, paper convention (Table I)", "recall_paper", 100, 1,
                    "Percent; a false negative is a correct match rejected by the threshold")
     paper = _paper_table(paper_reference.RECALL_AT_100P, descs, 100, 1)
@@ -161,6 +183,8 @@ def render(runs: list[Result], agg, figures: list[tuple[str, str]], notes: str |
                    "the pass that built the maps (a bench builds every viewpoint set of a sequence in one pass)")
     out += section("Matching time, ms per run", "matching_ms_total", 1, 0,
                    "Distance matrix plus matcher, all sequences of a run")
+    h, rows = pivot(agg.assign(n_mean=agg["n_seeds"], n_std=float("nan")), "n", 1, 0)
+    out += ["## Seeds per cell", "", "Number of noise seeds averaged in each cell above.", "", _md_table(h, rows), ""]
     if figures:
         out += ["## Figures", ""]
         for caption, path in figures:
