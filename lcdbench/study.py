@@ -27,6 +27,7 @@ log = logging.getLogger(__name__)
 #: Sequence lengths (metres of travel) of the sweep; 0 = single frame.
 DS_SWEEP_M = (0, 10, 20, 40, 80)
 SCORE_SWEEP = ("ratio", "ratio_dthresh", "cost")
+#: Contrast windows of the sweep (0 = off).
 CONTRAST_SWEEP = (0, "10m", "25m", "100m", "200m")
 
 
@@ -52,12 +53,25 @@ def default_variants() -> list[Variant]:
     for score in SCORE_SWEEP:
         for ds in DS_SWEEP_M:
             conf = {"ds": f"{ds}m", "score": score}
-            out.append(Variant(f"seqslam ds={ds}m score={score}", "seqslam", tuple(conf.items()), ds_m=ds, score=score))
+            out.append(Variant(f"seqslam ds={ds}m score={score} (contrast default)", "seqslam", tuple(conf.items()),
+                               ds_m=ds, score=score))
     for cw in CONTRAST_SWEEP:
         conf = {"contrast_window": cw}
-        out.append(Variant(f"seqslam contrast={cw}", "seqslam", tuple(conf.items()), contrast=cw))
+        out.append(Variant(f"seqslam contrast={cw} (ds, score default)", "seqslam", tuple(conf.items()), contrast=cw))
     out.append(Variant("seqslam causal (defaults, online)", "seqslam", (("causal", True),)))
     out.append(Variant("openseqslam causal", "openseqslam", (("causal", True),)))
+    return out
+
+
+def grid_variants() -> list[Variant]:
+    """The full SeqSLAM grid: sequence length x contrast window x score (36 variants)."""
+    out = []
+    for score in SCORE_SWEEP:
+        for ds in DS_SWEEP_M[1:]:
+            for cw in CONTRAST_SWEEP[:4]:
+                conf = {"ds": f"{ds}m", "score": score, "contrast_window": cw}
+                out.append(Variant(f"seqslam ds={ds}m contrast={cw} score={score}", "seqslam", tuple(conf.items()),
+                                   ds_m=ds, score=score, contrast=cw))
     return out
 
 
@@ -126,6 +140,40 @@ def study_markdown(rows: list[dict[str, Any]]) -> str:
             )
         out.append("")
     return "\n".join(out)
+
+
+def contrast_figure(rows: list[dict[str, Any]], path) -> None:
+    """R@100P against the contrast window for the grid variants (score = the default), one line
+    per sequence length, a panel per (descriptor, protocol)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .matchers.seqslam import SeqSLAM
+
+    score = SeqSLAM.default_conf["score"]
+    keys = list(dict.fromkeys((r["descriptor"], r["protocol"]) for r in rows))
+    order = [str(c) for c in CONTRAST_SWEEP[:4]]
+    fig, axes = plt.subplots(1, len(keys), figsize=(3.4 * len(keys), 3.2), squeeze=False)
+    for ax, (d, p) in zip(axes[0], keys):
+        for ds in DS_SWEEP_M[1:]:
+            pts = {str(r["contrast"]): recall(r["metrics"]) for r in rows
+                   if (r["descriptor"], r["protocol"]) == (d, p) and r["score"] == score and r["ds_m"] == ds
+                   and r["contrast"] is not None and r["variant"].startswith("seqslam ds=") and "contrast=" in r["variant"]}
+            if pts:
+                ax.plot(range(len(order)), [pts.get(c, np.nan) for c in order], marker="o", label=f"ds={ds}m")
+        ax.set_xticks(range(len(order)), ["off" if c == "0" else c for c in order])
+        ax.set_xlabel("contrast window")
+        ax.set_ylabel("R@100P (paper)")
+        ax.set_ylim(0, 1.02)
+        ax.set_title(f"{d}, {p}", fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle(f"SeqSLAM contrast enhancement (score {score}; SIMULATED data)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
 
 
 def study_figure(rows: list[dict[str, Any]], path) -> None:

@@ -279,7 +279,9 @@ def test_windows_in_metres_follow_the_frame_spacing() -> None:
 
 def test_metres_without_geometry_and_bad_windows_are_errors() -> None:
     with pytest.raises(LcdError, match="metres"):
-        SeqSLAM().match(np.ones((5, 5), np.float32))
+        SeqSLAM({"score": "ratio"}).match(np.ones((5, 5), np.float32))
+    with pytest.raises(LcdError, match="ratio_dthresh"):
+        SeqSLAM({"ds": 5, "rwindow": 4}).match(np.ones((5, 5), np.float32))
     for bad in ("ten", "-3m", 2.5, True):
         with pytest.raises(ConfigError, match="ds"):
             SeqSLAM({"ds": bad})

@@ -12,29 +12,34 @@ from ._common import dataset_option
 @click.option("--protocols", default="T1_R0.1,revisit", show_default=True, help="Comma-separated protocol names.")
 @dataset_option
 @click.option("--frames", "-n", type=int, default=None, help="Use only the first N frames of each sequence (quick studies).")
+@click.option("--full-grid", is_flag=True, help="Also run sequence length x contrast window x score (36 SeqSLAM variants).")
 @click.option("--out", "-o", type=click.Path(file_okay=False), required=True,
               help="Folder for study.json, study.md and study.png.")
-def command(descriptors: str, protocols: str, dataset: str, frames: int | None, out: str) -> None:
+def command(descriptors: str, protocols: str, dataset: str, frames: int | None, full_grid: bool, out: str) -> None:
     """Compare nearest, OpenSeqSLAM's defaults and a SeqSLAM sweep (sequence length in metres x
     score definition, contrast window) on the same distance matrices.
 
     Maps and features come from the cache like any run; only matching is repeated, so the
     study isolates what the matcher does. Writes study.json (every metric), study.md (tables)
-    and study.png (R@100P and max F1 against the sequence length).
+    and study.png (R@100P and max F1 against the sequence length); with --full-grid also
+    study_contrast.png (R@100P against the contrast window).
     """
     from pathlib import Path
 
     from ..protocol import load_protocol
     from ..storage import atomic_write_bytes, atomic_write_json
-    from ..study import run_study, study_figure, study_markdown
+    from ..study import contrast_figure, default_variants, grid_variants, run_study, study_figure, study_markdown
 
     names = [d.strip() for d in descriptors.split(",") if d.strip()]
     protos = [load_protocol(p.strip()) for p in protocols.split(",") if p.strip()]
-    rows = run_study(names, protos, dataset=dataset, frames=frames)
+    variants = default_variants() + (grid_variants() if full_grid else [])
+    rows = run_study(names, protos, dataset=dataset, frames=frames, variants=variants)
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     atomic_write_json(folder / "study.json", {"dataset": dataset, "simulated": dataset.split(":")[0] == "sim",
                                               "frames": frames, "rows": rows})
     atomic_write_bytes(folder / "study.md", study_markdown(rows).encode())
     study_figure(rows, folder / "study.png")
+    if full_grid:
+        contrast_figure(rows, folder / "study_contrast.png")
     click.echo(f"wrote {folder / 'study.json'}, study.md, study.png ({len(rows)} rows)", err=True)

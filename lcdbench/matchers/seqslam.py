@@ -42,8 +42,11 @@ Scores (`score`), all higher = more confident:
   sequence analogue of `nearest`'s -distance.
 
 `seqslam` uses the defaults chosen by the matcher study in the committed report
-(`reports/sim/README.md`); `openseqslam` is the same matcher with OpenSeqSLAM's own
-frame-count defaults and ratio score.
+(`reports/sim/README.md`, "Matcher study"): a 20 m sequence, no contrast enhancement (on
+LiDAR maps without appearance change between passes it removed most of what the descriptors
+knew: sad under T1_R1 went from 60% to 0-10% recall at 100% precision with it), and the
+ratio score with an exclusion of d_thresh_m. `openseqslam` is the same matcher with
+OpenSeqSLAM's own frame-count defaults (10 / 10 / 10 frames, contrast on) and ratio score.
 
 Differences from OpenSeqSLAM, all at the borders or in the candidate mask:
 
@@ -237,13 +240,13 @@ class SeqSLAM(Matcher):
 
     name = "seqslam"
     default_conf: dict[str, Any] = {
-        "ds": "40m",
+        "ds": "20m",
         "vmin": 0.8,
         "vmax": 1.2,
         "vskip": 0.1,
-        "contrast_window": "100m",
+        "contrast_window": 0,
         "rwindow": "10m",
-        "score": "cost",
+        "score": "ratio_dthresh",
         "causal": False,
     }
 
