@@ -26,8 +26,14 @@ Edge cases (never an exception; a `warnings.warn` says what happened):
   precision NaN (undefined); strict recall at 100% precision 0 (NaN if n_true = 0 too).
 - every query correct: ROC AUC NaN (no negatives); the others are defined (recall 1, AP 1).
 - n_true = 0 but some match correct: handled by the rule above (correct implies a true match).
-- score -inf (no candidate) ranks below every finite score, +inf above every finite score;
-  NaN scores are treated as -inf. Returned thresholds keep -inf / +inf.
+- score -inf ranks below every finite score, +inf above every finite score; NaN scores are
+  treated as -inf. Returned thresholds keep -inf / +inf.
+- queries with no candidate reference at all (`has_candidate` False, e.g. the first frames of
+  a revisit sequence) are left out of every metric and counted as `n_no_candidate`: there was
+  nothing to match, so they are neither a rejected match nor a correct rejection.
+
+`n_true` is the number of queries with a true match among those scored: the denominator of
+the strict recall.
 """
 
 from __future__ import annotations
@@ -129,17 +135,25 @@ def _nan_metrics(n: int, n_correct: int, n_true: int) -> dict[str, Any]:
     }
 
 
-def lcd_metrics(score: Any, correct: Any, has_true_match: Any) -> dict[str, Any]:
+def lcd_metrics(score: Any, correct: Any, has_true_match: Any, has_candidate: Any = None) -> dict[str, Any]:
     """Recall at 100% precision (paper and strict), ROC AUC, max F1, average precision (paper
-    convention) and the counts n_queries, n_correct, n_true; edge cases in the module
-    docstring (NaN with a warning, never an exception)."""
+    convention) and the counts n_queries, n_correct, n_true, n_no_candidate; edge cases in the
+    module docstring (NaN with a warning, never an exception)."""
     from sklearn.metrics import average_precision_score, roc_auc_score
 
     score, correct, has_true = _inputs(score, correct, has_true_match)
+    n_no_candidate = 0
+    if has_candidate is not None:
+        keep = np.asarray(has_candidate, dtype=bool).reshape(-1)
+        if keep.shape != score.shape:
+            raise LcdError(f"metrics: has_candidate has {keep.size} entries for {score.size} queries")
+        n_no_candidate = int((~keep).sum())
+        score, correct, has_true = score[keep], correct[keep], has_true[keep]
     n = int(score.size)
     n_correct = int(correct.sum())
-    n_true = int(has_true.sum())
+    n_true = int((has_true | correct).sum())
     out = _nan_metrics(n, n_correct, n_true)
+    out["n_no_candidate"] = n_no_candidate
     if n == 0:
         warnings.warn("metrics: no queries; every metric is NaN", stacklevel=2)
         return out

@@ -206,7 +206,7 @@ def _run_sequence(
 
     sd = sequence_distances(seq, config.protocol, descriptor, config.mapper_conf)
     arrays, matching_s = match_sequence(sd, config.protocol, matcher)
-    metrics = lcd_metrics(arrays["score"], arrays["correct"], arrays["has_true_match"])
+    metrics = lcd_metrics(arrays["score"], arrays["correct"], arrays["has_true_match"], arrays["pred_ref"] >= 0)
     return _SequenceOutcome(
         arrays, metrics, sd.n_frames, sd.scan_s, sd.sets_in_pass, sd.mapping_s, sd.describe_s, sd.n_described,
         sd.distance_s + matching_s, sd.maps_from_cache, matcher.resolved(),
@@ -239,7 +239,7 @@ def run(config: RunConfig, out_dir: str | Path | None = None, command: str | Non
         outcomes[s] = _run_sequence(seq, config, descriptor, matcher)
 
     arrays = {k: np.concatenate([o.arrays[k] for o in outcomes.values()]) for k in next(iter(outcomes.values())).arrays}
-    metrics = lcd_metrics(arrays["score"], arrays["correct"], arrays["has_true_match"])
+    metrics = lcd_metrics(arrays["score"], arrays["correct"], arrays["has_true_match"], arrays["pred_ref"] >= 0)
     n_frames = sum(o.n_frames for o in outcomes.values())
     timings = {
         "scan_ms_per_frame": 1e3 * sum(o.scan_s for o in outcomes.values()) / n_frames,

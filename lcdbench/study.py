@@ -105,10 +105,10 @@ def run_study(
             for v in progress(variants, desc=f"study {dname} {protocol.name}", unit="matcher"):
                 matcher = v.make()
                 parts = [match_sequence(sd, protocol, matcher)[0] for sd in sds]
-                arrays = {k: np.concatenate([p[k] for p in parts]) for k in ("score", "correct", "has_true_match")}
+                arrays = {k: np.concatenate([p[k] for p in parts]) for k in ("score", "correct", "has_true_match", "pred_ref")}
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    m = lcd_metrics(arrays["score"], arrays["correct"], arrays["has_true_match"])
+                    m = lcd_metrics(arrays["score"], arrays["correct"], arrays["has_true_match"], arrays["pred_ref"] >= 0)
                 rows.append({
                     "descriptor": dname, "protocol": protocol.name, "sequences": list(seqs), "variant": v.label,
                     "matcher": v.matcher, "conf": dict(v.conf), "ds_m": v.ds_m, "score": v.score,

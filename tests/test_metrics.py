@@ -216,3 +216,23 @@ def test_result_is_plain_json_types() -> None:
     m = lcd_metrics(np.array([0.9, 0.1], np.float32), np.array([1, 0]), np.array([1, 1]))
     assert isinstance(m["n_queries"], int) and isinstance(m["roc_auc"], float)
     json.dumps(m)
+
+
+def test_queries_without_candidates_are_left_out_and_counted() -> None:
+    """Revisit mode: the first frames have no earlier candidate; they must not enter ROC/PR as
+    negatives ranked below everything (that inflated AUC)."""
+    score = np.array([0.9, 0.8, 0.7, 0.2, -np.inf, -np.inf])
+    correct = np.array([True, False, True, False, False, False])
+    has_true = np.array([True, True, True, False, False, False])
+    cand = np.array([True, True, True, True, False, False])
+    with_all = lcd_metrics(score, correct, has_true)
+    m = lcd_metrics(score, correct, has_true, cand)
+    ref = lcd_metrics(score[:4], correct[:4], has_true[:4])
+    for key in ("roc_auc", "average_precision", "max_f1"):
+        assert m[key] == pytest.approx(ref[key])
+    assert m["n_queries"] == 4 and m["n_no_candidate"] == 2 and m["n_true"] == 3
+    # the two candidate-less queries looked like two perfectly rejected negatives before
+    from sklearn.metrics import roc_auc_score
+
+    assert m["roc_auc"] == pytest.approx(roc_auc_score(correct[:4], score[:4]))
+    assert with_all["roc_auc"] > m["roc_auc"]

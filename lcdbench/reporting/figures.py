@@ -31,7 +31,9 @@ def _pooled(runs: list[Result], label: str, protocol: str) -> dict[str, np.ndarr
     if not sel:
         return None
     keys = ("score", "correct", "has_true_match")
-    return {k: np.concatenate([r.arrays[k] for r in sel]) for k in keys}
+    # queries with no candidate reference are left out, as in the metrics
+    keep = [np.asarray(r.arrays["pred_ref"]) >= 0 if "pred_ref" in r.arrays else slice(None) for r in sel]
+    return {k: np.concatenate([np.asarray(r.arrays[k])[m] for r, m in zip(sel, keep)]) for k in keys}
 
 
 def pr_curves(runs: list[Result], out_dir: Path, simulated: bool) -> list[tuple[str, str]]:
