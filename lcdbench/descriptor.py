@@ -7,9 +7,19 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .errors import ConfigError, LcdError
+from .errors import ConfigError, LcdError, PluginError
 from .hashing import digest
 from .maps import INPUTS, MapBatch, MapSpec
+
+
+def _guarded(name: str, what: str, fn, *args):
+    """Call a plugin method; anything but an LcdError becomes a one-line PluginError naming it."""
+    try:
+        return fn(*args)
+    except LcdError:
+        raise
+    except Exception as e:  # noqa: BLE001 - plugin code: any failure is one clear error
+        raise PluginError(f"descriptor {name!r} failed in {what}: {type(e).__name__}: {e}") from e
 
 
 class Descriptor(ABC):
@@ -53,7 +63,7 @@ class Descriptor(ABC):
             if getattr(maps, key) is None:
                 raise ConfigError(f"descriptor {self.name!r} needs input {key!r}, absent from the maps")
         n = len(maps)
-        feats = np.asarray(self._describe(maps))
+        feats = np.asarray(_guarded(self.name, "describe", self._describe, maps))
         if feats.ndim != 2 or feats.shape[0] != n:
             raise LcdError(f"descriptor {self.name!r} returned shape {feats.shape} for {n} maps")
         feats = feats.astype(np.float32, copy=False)
@@ -71,7 +81,7 @@ class Descriptor(ABC):
         """Distance matrix (n_query, n_ref) float32 between features; lower = more similar."""
         if query.ndim != 2 or ref.ndim != 2 or query.shape[1] != ref.shape[1]:
             raise LcdError(f"feature shapes do not match: {query.shape} vs {ref.shape}")
-        d = np.asarray(self._distance(query, ref), dtype=np.float32)
+        d = np.asarray(_guarded(self.name, "distance", self._distance, query, ref), dtype=np.float32)
         if d.shape != (query.shape[0], ref.shape[0]):
             raise LcdError(f"descriptor {self.name!r} distance has shape {d.shape}")
         return d

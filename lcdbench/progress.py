@@ -1,4 +1,8 @@
-"""Progress bars for long work (tqdm on stderr); LCDBENCH_PROGRESS=0 turns them off."""
+"""Progress bars for long work (tqdm on stderr).
+
+Shown only when stderr is a terminal (a log file or a pipe would fill with control
+characters); LCDBENCH_PROGRESS=1 forces them on, LCDBENCH_PROGRESS=0 off.
+"""
 
 from __future__ import annotations
 
@@ -10,8 +14,13 @@ T = TypeVar("T")
 
 
 def enabled() -> bool:
-    """Whether progress bars are shown."""
-    return os.environ.get("LCDBENCH_PROGRESS", "1") != "0"
+    """Whether progress bars are shown (module docstring)."""
+    import sys
+
+    env = os.environ.get("LCDBENCH_PROGRESS")
+    if env is not None:
+        return env != "0"
+    return bool(getattr(sys.stderr, "isatty", lambda: False)())
 
 
 def progress(iterable: Iterable[T], desc: str, total: int | None = None, unit: str = "it") -> Iterator[T]:

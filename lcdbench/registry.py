@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
 from typing import Any
 
-from .errors import PluginError
+from .errors import LcdError, PluginError
 
 #: Plugin kind -> entry-point group.
 GROUPS = {
@@ -75,8 +75,15 @@ def load(kind: str, name: str) -> Any:
 
 
 def create(kind: str, name: str, conf: dict | None = None) -> Any:
-    """An instance of the named plugin built with `conf`."""
-    return load(kind, name)(conf)
+    """An instance of the named plugin built with `conf`; a plugin that fails to construct
+    (anything but an LcdError) is a one-line PluginError naming it."""
+    cls = load(kind, name)
+    try:
+        return cls(conf)
+    except LcdError:
+        raise
+    except Exception as e:  # noqa: BLE001 - third-party code: any failure is one clear error
+        raise PluginError(f"{kind} {name!r} could not be created: {type(e).__name__}: {e}") from e
 
 
 def create_dataset(spec: str) -> Any:

@@ -79,3 +79,21 @@ def test_builtins_come_from_lcdbench() -> None:
     for p in registry.list_plugins():
         if p.target.startswith("lcdbench."):
             assert p.distribution == "lcdbench"
+
+
+def test_a_failing_plugin_is_a_one_line_error_naming_it() -> None:
+    import numpy as np
+
+    from lcdbench.descriptor import Descriptor
+    from lcdbench.errors import PluginError
+    from lcdbench.maps import MapBatch
+
+    class Broken(Descriptor):
+        name = "broken"
+        inputs = ("top_view",)
+
+        def _describe(self, maps):
+            raise ZeroDivisionError("ring height of an empty column")
+
+    with pytest.raises(PluginError, match=r"descriptor 'broken' failed in describe: ZeroDivisionError: ring"):
+        Broken().describe(MapBatch(top_view=np.zeros((2, 4, 4), np.uint8)))
