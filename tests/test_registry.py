@@ -97,3 +97,10 @@ def test_a_failing_plugin_is_a_one_line_error_naming_it() -> None:
 
     with pytest.raises(PluginError, match=r"descriptor 'broken' failed in describe: ZeroDivisionError: ring"):
         Broken().describe(MapBatch(top_view=np.zeros((2, 4, 4), np.uint8)))
+
+
+def test_list_explains_the_protocols() -> None:
+    res = CliRunner().invoke(cli, ["list"])
+    assert res.exit_code == 0, res.output
+    assert "paper: T1 m, R1 rad, uniform per frame" in res.output
+    assert "uniform in [-t, t] metres" in res.output and "d_thresh (m)" in res.output

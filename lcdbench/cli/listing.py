@@ -5,14 +5,31 @@ from __future__ import annotations
 import click
 
 
+PROTOCOL_NOTE = (
+    "Viewpoint protocols T{t}_R{r}: the reference is each test sequence at its true poses; every query is a "
+    "copy of its own frame seen from a perturbed viewpoint: dx and dy each uniform in [-t, t] metres, "
+    "heading uniform in [-r, r] radians, drawn per frame from the protocol's seed. A match is correct "
+    "within d_thresh_m of the query's true position. revisit: earlier frames outside the exclusion "
+    "window are the references. Any T{t}_R{r} or revisit_d{d} name works, not only the files listed."
+)
+
+
 @click.command("list")
 def command() -> None:
-    """List every descriptor, matcher and dataset plugin (and protocol) with its origin."""
+    """List every descriptor, matcher and dataset plugin, and every protocol with what it means."""
     from tabulate import tabulate
 
-    from ..protocol import available_protocols
+    from ..protocol import available_protocols, load_protocol_file
     from ..registry import list_plugins
 
     rows = [(p.kind, p.name, p.distribution, p.target) for p in list_plugins()]
-    rows += [("protocol", name, "file", str(path)) for name, path in available_protocols().items()]
     click.echo(tabulate(rows, headers=["kind", "name", "distribution", "target"], tablefmt="github"))
+    prows = []
+    for name, path in available_protocols().items():
+        p = load_protocol_file(path)
+        prows.append((name, p.mode, p.translation_m, p.heading_rad, p.d_thresh_m, p.description, str(path)))
+    click.echo("")
+    click.echo(tabulate(prows, headers=["protocol", "mode", "T (m)", "R (rad)", "d_thresh (m)", "description", "file"],
+                        tablefmt="github"))
+    click.echo("")
+    click.echo(PROTOCOL_NOTE)
