@@ -180,6 +180,25 @@ def sequence_distances(
     )
 
 
+def _metrics(where: str, protocol: Protocol, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
+    """lcd_metrics, its warnings turned into one log line each, naming the sequence and saying
+    when a revisit stretch has no loop at all."""
+    import warnings
+
+    from .metrics import lcd_metrics
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        m = lcd_metrics(arrays["score"], arrays["correct"], arrays["has_true_match"], arrays["pred_ref"] >= 0)
+    if protocol.mode == "revisit" and not np.asarray(arrays["has_true_match"]).any():
+        log.warning("%s: no frame revisits an earlier one (within %g m, outside %d frames): recall, AUC, F1 and AP "
+                    "are undefined (NaN)", where, protocol.d_thresh_m, protocol.exclusion_frames)
+    else:
+        for w in caught:
+            log.warning("%s: %s", where, w.message)
+    return m
+
+
 def match_sequence(sd: SequenceDistances, protocol: Protocol, matcher: Any) -> tuple[dict[str, np.ndarray], float]:
     """Per-query arrays of one sequence under one matcher, and the matching wall time."""
     t0 = time.perf_counter()
@@ -202,11 +221,9 @@ def match_sequence(sd: SequenceDistances, protocol: Protocol, matcher: Any) -> t
 def _run_sequence(
     seq: Sequence, config: RunConfig, descriptor: Descriptor, matcher: Any
 ) -> _SequenceOutcome:
-    from .metrics import lcd_metrics
-
     sd = sequence_distances(seq, config.protocol, descriptor, config.mapper_conf)
     arrays, matching_s = match_sequence(sd, config.protocol, matcher)
-    metrics = lcd_metrics(arrays["score"], arrays["correct"], arrays["has_true_match"], arrays["pred_ref"] >= 0)
+    metrics = _metrics(f"sequence {sd.seq_id}", config.protocol, arrays)
     return _SequenceOutcome(
         arrays, metrics, sd.n_frames, sd.scan_s, sd.sets_in_pass, sd.mapping_s, sd.describe_s, sd.n_described,
         sd.distance_s + matching_s, sd.maps_from_cache, matcher.resolved(),
@@ -216,7 +233,6 @@ def _run_sequence(
 def run(config: RunConfig, out_dir: str | Path | None = None, command: str | None = None) -> Result:
     """Run one descriptor under one protocol on every sequence; save and return the Result.
     `command` is the command line recorded in the envelope."""
-    from .metrics import lcd_metrics
     from .progress import progress
 
     descriptor: Descriptor = registry.create("descriptor", config.descriptor, config.descriptor_conf)
@@ -239,7 +255,7 @@ def run(config: RunConfig, out_dir: str | Path | None = None, command: str | Non
         outcomes[s] = _run_sequence(seq, config, descriptor, matcher)
 
     arrays = {k: np.concatenate([o.arrays[k] for o in outcomes.values()]) for k in next(iter(outcomes.values())).arrays}
-    metrics = lcd_metrics(arrays["score"], arrays["correct"], arrays["has_true_match"], arrays["pred_ref"] >= 0)
+    metrics = _metrics("all sequences", config.protocol, arrays)
     n_frames = sum(o.n_frames for o in outcomes.values())
     timings = {
         "scan_ms_per_frame": 1e3 * sum(o.scan_s for o in outcomes.values()) / n_frames,
