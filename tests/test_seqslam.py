@@ -335,3 +335,77 @@ def test_scores_are_monotone_transforms_of_nearest(score: str) -> None:
     np.testing.assert_array_equal(seq.pred_ref, near.pred_ref)
     assert average_precision_score(correct, seq.score) == pytest.approx(average_precision_score(correct, near.score))
     np.testing.assert_array_equal(np.argsort(seq.score, kind="stable"), np.argsort(near.score, kind="stable"))
+
+
+# -- against plain OpenSeqSLAM (doContrastEnhancement / doFindMatches), written from its
+# -- published Matlab semantics, not from this implementation --------------------------------
+def openseqslam_find_matches(D, ds=10, vmin=0.8, vmax=1.2, rwindow=10, R=0):
+    """OpenSeqSLAM on D (n_query, n_ref): contrast enhancement over references with windows
+    truncated at the ends, minus the global minimum; for each interior query N (ds/2 <= N <
+    nq - ds/2) the trajectories start at every reference s, visit s + floor(k v) for the
+    query frames N - ds/2 + k, k = 0..ds, and cost infinity when they leave the references;
+    score(s) = min over v; match = argmin + ds/2, ratio = best / second best outside
+    +-rwindow/2 of the argmin. Returns {N: (matched reference, ratio)}."""
+    nq, nr = D.shape
+    E = D.astype(np.float64).copy()
+    if R:
+        for q in range(nq):
+            row = D[q].astype(np.float64)
+            for r in range(nr):
+                v = row[max(0, r - R // 2) : min(nr, r + R // 2 + 1)]
+                E[q, r] = (row[r] - v.mean()) / v.std(ddof=1)
+    E -= E.min()
+    moves = range(int(round(vmin * ds)), int(round(vmax * ds)) + 1)
+    out = {}
+    for N in range(ds // 2, nq - ds // 2):
+        x = range(N - ds // 2, N - ds // 2 + ds + 1)
+        score = np.full(nr, np.inf)
+        for s in range(nr):
+            for move in moves:
+                v = move / ds
+                ys = [s + int(np.floor(k * v + 1e-9)) for k in range(ds + 1)]
+                if ys[-1] >= nr:
+                    continue
+                score[s] = min(score[s], sum(E[q, y] for q, y in zip(x, ys)))
+        b = int(np.argmin(score))
+        far = [score[j] for j in range(nr) if abs(j - b) > rwindow // 2]
+        out[N] = (b + ds // 2, score[b] / min(far))
+    return out
+
+
+def _planted(nq=60, nr=70, seed=11):
+    rng = np.random.default_rng(seed)
+    D = 1.0 + rng.random((nq, nr))
+    for q in range(nq):
+        D[q, q + 5] = 0.1 * rng.random()  # query q is at reference q + 5
+    return D.astype(np.float32)
+
+
+def test_equals_plain_openseqslam_on_interior_queries_at_v1():
+    """Agreement where the two definitions coincide: one velocity, no contrast windows (whose
+    border handling differs by design), queries whose window is inside the sequence. The match
+    is always the same; the score is the same unless this matcher's second best is a
+    trajectory that leaves the references (an average cell there, infinity in OpenSeqSLAM:
+    the documented border departure), which can only lower our second best, i.e. raise
+    best / second."""
+    D = _planted()
+    want = openseqslam_find_matches(D, vmin=1.0, vmax=1.0)
+    got = OpenSeqSLAM({"vmin": 1.0, "vmax": 1.0, "contrast_window": 0}).match(D)
+    same = 0
+    for N, (ref, ratio) in want.items():
+        assert got.pred_ref[N] == ref == N + 5, N
+        ours = 1.0 - got.score[N]
+        assert ratio * (1 - 1e-5) <= ours < 1.1 * ratio, N
+        same += abs(ours - ratio) <= 1e-5
+    assert same >= 0.8 * len(want)
+
+
+def test_agrees_with_plain_openseqslam_matches_with_its_defaults():
+    """With OpenSeqSLAM's velocities and contrast enhancement the matched references of
+    interior queries agree too (scores may differ near the borders, documented)."""
+    D = _planted(seed=12)
+    want = openseqslam_find_matches(D, R=10)
+    got = OpenSeqSLAM().match(D)
+    interior = [N for N, (ref, _) in want.items() if 10 <= ref < D.shape[1] - 10]
+    assert len(interior) > 30
+    assert all(got.pred_ref[N] == want[N][0] == N + 5 for N in interior)
