@@ -105,3 +105,38 @@ def test_default_run_dir_encodes_overrides() -> None:
     assert default_run_dir(base).name == "sad__T1_R1__seqslam__seed0"
     assert default_run_dir(tuned).name.startswith("sad__T1_R1__seqslam__seed0__")
     assert default_run_dir(tuned) != default_run_dir(base)
+
+
+def test_noisy_run_metrics_recomputed_independently(tmp_path: Path) -> None:
+    """Under a noisy protocol (query maps differ from the references) the saved metrics must
+    equal a from-scratch recomputation from arrays.npz: correctness from the positions, recall
+    at 100% precision by walking the ranked queries, ROC AUC as the Mann-Whitney statistic."""
+    cfg = RunConfig(descriptor="sad", protocol=load_protocol("T5_R0.1"), sequences=("00",), frames=FRAMES,
+                    matcher="nearest")
+    res = run(cfg, tmp_path / "noisy")
+    data = json.loads((tmp_path / "noisy" / "result.json").read_text())
+    with np.load(tmp_path / "noisy" / "arrays.npz", allow_pickle=False) as z:
+        pred, score, xy = z["pred_ref"], z["score"], z["true_xy_yaw"][:, :2]
+    correct = np.array([np.hypot(*(xy[p] - xy[q])) <= 5.0 for q, p in enumerate(pred)])
+    assert 0 < correct.sum() < len(correct), "the test needs both right and wrong matches"
+    np.testing.assert_array_equal(correct, res.arrays["correct"])
+    # recall at 100% precision (paper convention): accept queries in decreasing score while
+    # every accepted one is correct; ties are accepted together
+    order = np.argsort(-score, kind="stable")
+    tp, best = 0, 0
+    i = 0
+    while i < len(order):
+        j = i
+        while j + 1 < len(order) and score[order[j + 1]] == score[order[i]]:
+            j += 1
+        group = order[i : j + 1]
+        if not correct[group].all():
+            break
+        tp += len(group)
+        best = tp
+        i = j + 1
+    assert data["metrics"]["recall_at_100p"]["paper"] == pytest.approx(best / correct.sum())
+    pos, neg = score[correct], score[~correct]
+    u = sum((p > n) + 0.5 * (p == n) for p in pos for n in neg)
+    assert data["metrics"]["roc_auc"] == pytest.approx(u / (len(pos) * len(neg)))
+    assert data["metrics"]["n_correct"] == int(correct.sum()) and data["metrics"]["n_queries"] == FRAMES
