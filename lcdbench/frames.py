@@ -110,6 +110,17 @@ class HeadSequence(Sequence):
         return f"{self.base.identity()}[:{self.n}]"
 
 
+def dropped_points(seq: Sequence) -> int:
+    """Non-finite points the underlying reader dropped so far (0 for readers that drop none);
+    follows wrappers (`.base`) down to the reader."""
+    while seq is not None:
+        n = getattr(seq, "dropped_points", None)
+        if isinstance(n, int):
+            return n
+        seq = getattr(seq, "base", None)
+    return 0
+
+
 class TimedSequence(Sequence):
     """Another sequence, counting the seconds spent reading (or simulating) scans."""
 

@@ -123,6 +123,7 @@ class _SequenceOutcome:
     matching_s: float
     maps_from_cache: bool
     matcher_resolved: dict[str, Any] = field(default_factory=dict)
+    dropped_points: int = 0
 
 
 @dataclass
@@ -143,6 +144,7 @@ class SequenceDistances:
     n_described: int
     distance_s: float
     maps_from_cache: bool
+    dropped_points: int = 0
 
 
 def sequence_distances(
@@ -162,6 +164,7 @@ def sequence_distances(
     mapping_s = max(float(m.extra.get("mapping_s", np.nan)) for m in maps.values())
     scan_s = max(float(m.extra.get("scan_s", np.nan)) for m in maps.values())
     sets_in_pass = max(int(m.extra.get("sets_in_pass", 0)) for m in maps.values())
+    dropped = max(int(m.extra.get("dropped_points", 0) or 0) for m in maps.values())
 
     t0 = time.perf_counter()
     f_ref = describe_all(descriptor, maps["ref"])
@@ -176,7 +179,7 @@ def sequence_distances(
     geometry = MatchGeometry(xy_yaw[:, :2], query_vp[:, :2], protocol.d_thresh_m)
     return SequenceDistances(
         seq.id, len(seq), xy_yaw, query_vp, dist, protocol.candidates(len(seq)), geometry,
-        scan_s, sets_in_pass, mapping_s, describe_s, n_described, distance_s, from_cache,
+        scan_s, sets_in_pass, mapping_s, describe_s, n_described, distance_s, from_cache, dropped,
     )
 
 
@@ -226,7 +229,7 @@ def _run_sequence(
     metrics = _metrics(f"sequence {sd.seq_id}", config.protocol, arrays)
     return _SequenceOutcome(
         arrays, metrics, sd.n_frames, sd.scan_s, sd.sets_in_pass, sd.mapping_s, sd.describe_s, sd.n_described,
-        sd.distance_s + matching_s, sd.maps_from_cache, matcher.resolved(),
+        sd.distance_s + matching_s, sd.maps_from_cache, matcher.resolved(), sd.dropped_points,
     )
 
 
@@ -274,6 +277,7 @@ def run(config: RunConfig, out_dir: str | Path | None = None, command: str | Non
         simulated=bool(getattr(dataset, "simulated", False)),
         sequences=list(sequences),
         n_frames={s: o.n_frames for s, o in outcomes.items()},
+        dropped_points={s: o.dropped_points for s, o in outcomes.items()},
         seed=config.protocol.seed,
         config=config.to_dict(),
         command=command,

@@ -256,3 +256,24 @@ def test_rewrite_shorter_leaves_no_stale_scans(tmp_path: Path) -> None:
     write_sequence(tmp_path, "10", sim, frames=2, show_progress=False)
     seq = KittiDataset(str(tmp_path)).open("10")  # would fail on a count mismatch
     assert len(seq) == 2
+
+
+def test_dropped_points_are_counted_in_result_json(layout: Path, tmp_path: Path, monkeypatch) -> None:
+    import json
+
+    from lcdbench.pipeline import RunConfig, run
+    from lcdbench.protocol import load_protocol
+
+    monkeypatch.setenv("LCDBENCH_CACHE", str(tmp_path / "cache"))
+    f = layout / "sequences/00/velodyne/000001.bin"
+    pts = np.fromfile(f, dtype=np.float32).reshape(-1, 4)
+    pts[[1, 2, 5], 1] = np.nan
+    pts.tofile(f)
+    cfg = RunConfig(descriptor="sad", protocol=load_protocol("T0_R0"), dataset=f"kitti:{layout}", sequences=("00",),
+                    matcher="nearest")
+    run(cfg, tmp_path / "run")
+    data = json.loads((tmp_path / "run" / "result.json").read_text())
+    assert data["dropped_points"] == {"00": 3}
+    # from the cache (no scan read) the count is still the one of the pass that built the maps
+    run(cfg, tmp_path / "run2")
+    assert json.loads((tmp_path / "run2" / "result.json").read_text())["dropped_points"] == {"00": 3}

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError
-from ..frames import Sequence, TimedSequence
+from ..frames import Sequence, TimedSequence, dropped_points
 from ..maps import INPUTS, MapBatch, MapSpec
 from ..progress import progress
 from ..storage import atomic_write_json
@@ -76,7 +76,7 @@ def extract_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spec: Ma
         t0 = time.perf_counter()
         built = build_view_maps(timed, todo, spec, conf)
         timing = {"mapping_s": time.perf_counter() - t0 - timed.read_s, "scan_s": timed.read_s,
-                  "sets_in_pass": len(todo), "frames": n}
+                  "sets_in_pass": len(todo), "frames": n, "dropped_points": dropped_points(sequence)}
         for name, maps in built.items():
             stored[name] = maps
             if cache:
