@@ -3,7 +3,6 @@ pyproject.toml, shows in `lcdbench list` and runs through `lcdbench run`; no net
 
 from __future__ import annotations
 
-import inspect
 import json
 import os
 import shutil
@@ -31,12 +30,6 @@ NAME = "example-hist"
 
 def _project() -> dict:
     return tomllib.loads((PLUGIN / "pyproject.toml").read_text())["project"]
-
-
-def _run_implemented() -> bool:
-    from lcdbench.cli import run
-
-    return "not_implemented(" not in inspect.getsource(run)
 
 
 @pytest.fixture
@@ -109,7 +102,6 @@ def test_pip_installs_from_its_pyproject(tmp_path: Path) -> None:
     assert NAME in out.stdout and "lcdbench-example-hist" in out.stdout
 
 
-@pytest.mark.skipif(not _run_implemented(), reason="`lcdbench run` is not implemented yet")
 def test_runs_through_lcdbench_run(registered: None, tmp_path: Path) -> None:
     out = tmp_path / "run"
     args = ["run", "--descriptor", NAME, "--protocol", "T1_R1", "--sequence", "00", "--frames", "60", "--out", str(out)]
