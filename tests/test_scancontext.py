@@ -203,11 +203,15 @@ def test_kitti_consecutive_scans_are_closer(kitti_root: Path) -> None:
 
 @pytest.mark.parametrize("protocol", ["T1_R1", "revisit"])
 def test_runs_through_lcdbench_run(tmp_path: Path, protocol: str) -> None:
-    """60 simulated frames (the maps are shared with the other quick runs of the session)."""
+    """60 simulated frames of 00 (viewpoint), or the first 340 of 09, which hold its first
+    revisits (frames 308-339), so that the revisit metrics are defined."""
     out = tmp_path / "run"
-    args = ["run", "--descriptor", "scancontext", "--protocol", protocol, "--sequence", "00", "--frames", "60", "--out", str(out)]
+    seq, frames = ("00", 60) if protocol != "revisit" else ("09", 340)
+    args = ["run", "--descriptor", "scancontext", "--protocol", protocol, "--sequence", seq, "--frames", str(frames), "--out", str(out)]
     res = CliRunner().invoke(cli, args)
     assert res.exit_code == 0, res.output + repr(res.exception)
     result = json.loads((out / "result.json").read_text())
-    assert result["descriptor"] == "scancontext" and result["n_frames"] == {"00": 60}
+    assert result["descriptor"] == "scancontext" and result["n_frames"] == {seq: frames}
+    if protocol == "revisit":
+        assert result["metrics"]["n_correct"] > 0 and result["metrics"]["roc_auc"] is not None
     assert result["descriptor_conf"] == registry.load("descriptor", "scancontext").default_conf
