@@ -3,9 +3,12 @@
 Two phases: first every map set the grid needs is computed into the cache, one pass per
 sequence for all viewpoint sets at once; then the cells (features, matching, metrics) run. A cell
 is finished when its result.json exists, loads, and records the fingerprint this cell wants now
-(pipeline.fingerprint_fields: config, weights hashes, sequence identities, version); a cell
+(pipeline.fingerprint_fields: config, weights hashes, sequence identities, version). A cell
 whose stored fingerprint differs is *stale* (other frames, retrained weights, another simulator
-version, ...) and is rerun in place, and the bench says which cells were stale and why.
+version, ...): it is rerun into a folder of its own, `<folder>__fp<first 8 digits of the
+fingerprint>`, so the old result is kept (with `replace_stale`, in place instead), and the
+bench says which cells were stale and why. Failed cells are listed with their reasons in
+`bench_failures.json` in the results folder.
 result.json is written atomically and last, so a killed bench resumes with exactly the
 unfinished cells.
 """
@@ -197,8 +200,18 @@ def run_cell(cell: Cell) -> str:
     return cell.out_dir
 
 
-def run_grid(cells: list[Cell], executor: Executor, precompute_maps: bool = True) -> BenchOutcome:
-    """Run every unfinished cell on `executor`, with one progress bar over the grid."""
+def own_folder(cell: Cell) -> Cell:
+    """The cell redirected to the folder of its current fingerprint (for stale cells)."""
+    import dataclasses
+
+    want, _ = wanted_fingerprint(cell)
+    return dataclasses.replace(cell, out_dir=f"{cell.out_dir}__fp{want[:8]}")
+
+
+def run_grid(cells: list[Cell], executor: Executor, precompute_maps: bool = True,
+             replace_stale: bool = False) -> BenchOutcome:
+    """Run every unfinished cell on `executor`, with one progress bar over the grid; stale
+    cells go to their own folder unless `replace_stale` (module docstring)."""
     from tqdm.auto import tqdm
 
     from .progress import enabled
@@ -207,13 +220,23 @@ def run_grid(cells: list[Cell], executor: Executor, precompute_maps: bool = True
     todo = []
     for c in cells:
         why = staleness(c)
+        if why not in (None, "missing") and not replace_stale:
+            c2 = own_folder(c)
+            why2 = staleness(c2)
+            if why2 is None:
+                outcome.finished_before.append(c2.label)
+                continue
+            outcome.stale[c.label] = f"{why} (kept; rerun into {Path(c2.out_dir).name})"
+            log.warning("cell %s is %s: rerunning it into %s", c.label, why, c2.out_dir)
+            todo.append(c2)
+            continue
         if why is None:
             outcome.finished_before.append(c.label)
         else:
             todo.append(c)
             if why != "missing":
-                outcome.stale[c.label] = why
-                log.warning("cell %s is %s: rerunning it", c.label, why)
+                outcome.stale[c.label] = f"{why} (replaced)"
+                log.warning("cell %s is %s: rerunning it in place", c.label, why)
     if outcome.finished_before:
         log.info("%d of %d cells already finished", len(outcome.finished_before), len(cells))
     tasks: list[Any] = map_tasks(todo) if (precompute_maps and todo) else []
@@ -234,7 +257,21 @@ def run_grid(cells: list[Cell], executor: Executor, precompute_maps: bool = True
                 outcome.ran.append(cell.label)
     finally:
         bar.close()
+    if outcome.failed and cells:
+        _write_failures(cells, outcome)
     return outcome
+
+
+def _write_failures(cells: list[Cell], outcome: BenchOutcome) -> None:
+    from datetime import datetime, timezone
+
+    from .storage import atomic_write_json
+
+    root = Path(cells[0].out_dir).parent.parent
+    atomic_write_json(root / "bench_failures.json", {
+        "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "failed": [{"cell": label, "error": why} for label, why in outcome.failed.items()],
+    })
 
 
 def _one_line(e: BaseException) -> str:

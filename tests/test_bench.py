@@ -38,10 +38,20 @@ def test_stale_cells_rerun_with_the_reason(tmp_path: Path) -> None:
     stale = [bench.Cell(**{**c.__dict__, "out_dir": cells[0].out_dir}) for c in longer]
     why = bench.staleness(stale[0])
     assert why is not None and "config.frames" in why
-    outcome = bench.run_grid(stale, InlineExecutor())
-    assert list(outcome.stale) == [stale[0].label] and outcome.ran == [stale[0].label]
     from lcdbench.result import Result
 
+    # by default the stale cell reruns into a folder of its own; the old result is kept
+    outcome = bench.run_grid(stale, InlineExecutor())
+    assert list(outcome.stale) == [stale[0].label] and "kept" in outcome.stale[stale[0].label]
+    own = bench.own_folder(stale[0])
+    assert outcome.ran == [own.label]
+    assert Result.load(cells[0].out_dir, arrays=False).info["n_frames"] == {"00": FRAMES}
+    assert Result.load(own.out_dir, arrays=False).info["n_frames"] == {"00": FRAMES + 10}
+    again = bench.run_grid(stale, InlineExecutor())  # and is found there next time
+    assert again.ran == [] and again.finished_before == [own.label]
+    # with replace_stale it is rerun in place
+    outcome = bench.run_grid(stale, InlineExecutor(), replace_stale=True)
+    assert "replaced" in outcome.stale[stale[0].label]
     assert Result.load(cells[0].out_dir, arrays=False).info["n_frames"] == {"00": FRAMES + 10}
     assert bench.is_finished(stale[0])
 
@@ -87,3 +97,7 @@ def test_failed_cell_is_reported_not_fatal(tmp_path: Path) -> None:
     outcome = bench.run_grid(cells, InlineExecutor(), precompute_maps=False)
     assert list(outcome.failed) == [cells[0].label]
     assert "no sequence '77'" in outcome.failed[cells[0].label]
+    import json
+
+    listed = json.loads((tmp_path / "bench_failures.json").read_text())["failed"]
+    assert listed == [{"cell": cells[0].label, "error": outcome.failed[cells[0].label]}]

@@ -30,8 +30,11 @@ from ._common import dataset_option
 @click.option("--sequence", "-s", "sequences", multiple=True, help="Sequence id (repeatable); default: each protocol's test sequences.")
 @click.option("--frames", "-n", type=int, default=None, help="Use only the first N frames of each sequence (quick grids).")
 @click.option("--out", "-o", type=click.Path(file_okay=False), default=defaults.RESULTS_DIR, show_default=True, help="Results folder.")
+@click.option("--replace-stale", is_flag=True,
+              help="Rerun stale cells (other frames, weights, simulator, ...) in place instead of into a folder of their own.")
 def command(descriptors: str, protocols: str, dataset: str, seeds: int, jobs: int, executor: str | None,
-            scheduler: str | None, matcher: str, dsets: tuple[str, ...], msets: tuple[str, ...], sequences: tuple[str, ...], frames: int | None, out: str) -> None:
+            scheduler: str | None, matcher: str, dsets: tuple[str, ...], msets: tuple[str, ...],
+            sequences: tuple[str, ...], frames: int | None, out: str, replace_stale: bool) -> None:
     """Run the descriptor x protocol x seed grid, one run folder per cell.
 
     Killing it and running the same command again computes only the unfinished cells. Maps are
@@ -64,7 +67,7 @@ def command(descriptors: str, protocols: str, dataset: str, seeds: int, jobs: in
     else:
         ex = local_executor(jobs)
     with ex:
-        outcome = run_grid(cells, ex)
+        outcome = run_grid(cells, ex, replace_stale=replace_stale)
     for label, why in outcome.stale.items():
         click.echo(f"rerun {label}: {why}", err=True)
     click.echo(f"{len(cells)} cells: {len(outcome.finished_before)} finished before, "
@@ -72,4 +75,5 @@ def command(descriptors: str, protocols: str, dataset: str, seeds: int, jobs: in
     if outcome.failed:
         for label, why in outcome.failed.items():
             click.echo(f"failed {label}: {why}", err=True)
-        raise LcdError(f"{len(outcome.failed)} cell(s) failed (listed above; rerun to retry them)")
+        raise LcdError(f"{len(outcome.failed)} cell(s) failed (listed above and in {os.path.join(out, 'bench_failures.json')}; "
+                       "rerun to retry them)")
