@@ -120,23 +120,8 @@ def test_noisy_run_metrics_recomputed_independently(tmp_path: Path) -> None:
     correct = np.array([np.hypot(*(xy[p] - xy[q])) <= 5.0 for q, p in enumerate(pred)])
     assert 0 < correct.sum() < len(correct), "the test needs both right and wrong matches"
     np.testing.assert_array_equal(correct, res.arrays["correct"])
-    # recall at 100% precision (paper convention): accept queries in decreasing score while
-    # every accepted one is correct; ties are accepted together
-    order = np.argsort(-score, kind="stable")
-    tp, best = 0, 0
-    i = 0
-    while i < len(order):
-        j = i
-        while j + 1 < len(order) and score[order[j + 1]] == score[order[i]]:
-            j += 1
-        group = order[i : j + 1]
-        if not correct[group].all():
-            break
-        tp += len(group)
-        best = tp
-        i = j + 1
-    assert data["metrics"]["recall_at_100p"]["paper"] == pytest.approx(best / correct.sum())
-    pos, neg = score[correct], score[~correct]
-    u = sum((p > n) + 0.5 * (p == n) for p in pos for n in neg)
-    assert data["metrics"]["roc_auc"] == pytest.approx(u / (len(pos) * len(neg)))
+    from independent import recall_at_full_precision, roc_auc
+
+    assert data["metrics"]["recall_at_100p"]["paper"] == pytest.approx(recall_at_full_precision(score, correct))
+    assert data["metrics"]["roc_auc"] == pytest.approx(roc_auc(score, correct))
     assert data["metrics"]["n_correct"] == int(correct.sum()) and data["metrics"]["n_queries"] == FRAMES

@@ -135,3 +135,31 @@ def test_runs_that_differ_beyond_the_seed_are_refused(tmp_path: Path) -> None:
 
     with pytest.raises(DataError, match=r"differ in config\.frames"):
         load_runs([runs])
+
+
+def test_golden_numbers_are_independently_right() -> None:
+    """The golden report is checked against numbers computed here from the golden runs'
+    per-query arrays by independent code (tests/independent.py), not by the code under test."""
+    from independent import mean_std_text, recall_at_full_precision, roc_auc
+
+    text = GOLDEN_MD.read_text()
+    per_cell: dict[tuple[str, str], dict[str, list[float]]] = {}
+    for folder in sorted(GOLDEN_RUNS.iterdir()):
+        d, p = folder.name.split("__")[:2]
+        with np.load(folder / "arrays.npz", allow_pickle=False) as z:
+            score, correct = z["score"], z["correct"]
+        stored = json.loads((folder / "result.json").read_text())["metrics"]
+        r, a = recall_at_full_precision(score, correct), roc_auc(score, correct)
+        assert stored["recall_at_100p"]["paper"] == pytest.approx(r)
+        assert stored["roc_auc"] == pytest.approx(a)
+        cell = per_cell.setdefault((d, p), {"recall": [], "auc": []})
+        cell["recall"].append(r)
+        cell["auc"].append(a)
+    sections = text.split("## ")
+    table1 = next(s for s in sections if s.startswith("Recall at 100% precision, paper convention"))
+    auc = next(s for s in sections if s.startswith("ROC AUC"))
+    for (d, p), cell in per_cell.items():
+        row1 = next(line for line in table1.splitlines() if line.startswith(f"| {d} · seqslam"))
+        row2 = next(line for line in auc.splitlines() if line.startswith(f"| {d} · seqslam"))
+        assert mean_std_text(cell["recall"], 100, 1) in row1, (d, p, row1)
+        assert mean_std_text(cell["auc"], 1, 3) in row2, (d, p, row2)
