@@ -51,3 +51,21 @@ def test_entry_points_declared(wheel: zipfile.ZipFile) -> None:
     ep = next(n for n in wheel.namelist() if n.endswith(".dist-info/entry_points.txt"))
     text = wheel.read(ep).decode()
     assert "[console_scripts]" in text and "lcdbench = lcdbench.cli:main" in text
+
+
+def test_source_tree_imports_its_plugins_without_an_editable_install() -> None:
+    """`python -m pytest` from the repository root against a non-editable install imports the
+    in-tree `lcdbench/`, which must still find `lcdbench.descriptors` (issue 15)."""
+    import subprocess
+    import sys
+
+    repo = Path(__file__).resolve().parents[1]
+    code = (
+        "import sys; "
+        "sys.meta_path[:] = [f for f in sys.meta_path if 'editable' not in repr(f).lower()]; "
+        f"sys.path.insert(0, {str(repo)!r}); "
+        "import lcdbench.descriptors.sad as s, lcdbench.protocols as p, lcdbench; "
+        "print(s.__file__); print(lcdbench.__file__)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out[0] == str(repo / "descriptors" / "sad.py") and out[1] == str(repo / "lcdbench" / "__init__.py")
