@@ -155,8 +155,11 @@ def contrast_figure(rows: list[dict[str, Any]], path) -> None:
     score = SeqSLAM.default_conf["score"]
     keys = list(dict.fromkeys((r["descriptor"], r["protocol"]) for r in rows))
     order = [str(c) for c in CONTRAST_SWEEP[:4]]
-    fig, axes = plt.subplots(1, len(keys), figsize=(3.4 * len(keys), 3.2), squeeze=False)
-    for ax, (d, p) in zip(axes[0], keys):
+    descs = list(dict.fromkeys(d for d, _ in keys))
+    protos = list(dict.fromkeys(p for _, p in keys))
+    fig, axes = plt.subplots(len(descs), len(protos), figsize=(3.4 * len(protos), 2.9 * len(descs)), squeeze=False)
+    for d, p in keys:
+        ax = axes[descs.index(d)][protos.index(p)]
         for ds in DS_SWEEP_M[1:]:
             pts = {str(r["contrast"]): recall(r["metrics"]) for r in rows
                    if (r["descriptor"], r["protocol"]) == (d, p) and r["score"] == score and r["ds_m"] == ds
@@ -170,40 +173,45 @@ def contrast_figure(rows: list[dict[str, Any]], path) -> None:
         ax.set_title(f"{d}, {p}", fontsize=9)
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=7)
-    fig.suptitle(f"SeqSLAM contrast enhancement (score {score}; SIMULATED data)", fontsize=10)
+    fig.suptitle(f"SeqSLAM contrast enhancement: R@100P against the contrast window (score {score}; SIMULATED data)",
+                 fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
 
 
 def study_figure(rows: list[dict[str, Any]], path) -> None:
-    """R@100P and max F1 against the sequence length, one line per score, a panel column per
-    (descriptor, protocol); nearest and openseqslam as horizontal lines."""
+    """R@100P and max F1 against the sequence length, one line per score (contrast window at
+    its default), two rows of panels per descriptor, a column per protocol; nearest and
+    openseqslam (non-causal) as horizontal lines."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     keys = list(dict.fromkeys((r["descriptor"], r["protocol"]) for r in rows))
-    fig, axes = plt.subplots(2, len(keys), figsize=(3.4 * len(keys), 6.2), squeeze=False)
-    for j, (d, p) in enumerate(keys):
+    descs = list(dict.fromkeys(d for d, _ in keys))
+    protos = list(dict.fromkeys(p for _, p in keys))
+    fig, axes = plt.subplots(2 * len(descs), len(protos), figsize=(3.4 * len(protos), 2.9 * 2 * len(descs)),
+                             squeeze=False)
+    for d, p in keys:
         sel = [r for r in rows if (r["descriptor"], r["protocol"]) == (d, p)]
         for i, (metric, label) in enumerate(((recall, "R@100P (paper)"), (lambda m: m["max_f1"], "max F1"))):
-            ax = axes[i][j]
+            ax = axes[2 * descs.index(d) + i][protos.index(p)]
             for score in SCORE_SWEEP:
-                pts = sorted((r["ds_m"], metric(r["metrics"])) for r in sel if r["score"] == score and r["ds_m"] is not None)
+                pts = sorted((r["ds_m"], metric(r["metrics"])) for r in sel
+                             if r["score"] == score and r["ds_m"] is not None and r["contrast"] is None)
                 if pts:
                     ax.plot(*zip(*pts), marker="o", label=f"seqslam {score}")
             for r in sel:
-                if r["matcher"] in ("nearest", "openseqslam"):
+                if r["matcher"] in ("nearest", "openseqslam") and not r["conf"]:
                     ax.axhline(metric(r["metrics"]), ls="--" if r["matcher"] == "nearest" else ":",
                                color="k" if r["matcher"] == "nearest" else "grey", label=r["matcher"])
             ax.set_xlabel("sequence length ds (m)")
             ax.set_ylabel(label)
             ax.set_ylim(0, 1.02)
             ax.grid(alpha=0.3)
-            if i == 0:
-                ax.set_title(f"{d}, {p}", fontsize=9)
+            ax.set_title(f"{d}, {p}", fontsize=9)
     axes[0][0].legend(fontsize=7)
     fig.suptitle("Matcher study (SIMULATED data): what sequence matching does to each descriptor", fontsize=10)
     fig.tight_layout()
