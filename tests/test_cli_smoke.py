@@ -53,3 +53,22 @@ def test_run_on_kitti_layout_and_truncated_scan(tmp_path: Path) -> None:
     lines = [ln for ln in res.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and "000007.bin" in lines[0] and "16" in lines[0], res.output
     assert (tmp_path / "ok" / "result.json").exists() and not (tmp_path / "bad" / "result.json").exists()
+
+
+def test_study_matchers_equals_the_runs_it_stands_for(tmp_path: Path) -> None:
+    """The study's nearest and openseqslam rows are exactly what `run` gives with those matchers."""
+    from lcdbench.study import default_variants
+
+    out = tmp_path / "study"
+    args = ["study-matchers", "--descriptors", "sad", "--protocols", "T1_R0.1", "-n", "40", "-o", str(out)]
+    res = CliRunner().invoke(cli, args)
+    assert res.exit_code == 0, res.output
+    rows = json.loads((out / "study.json").read_text())["rows"]
+    assert len(rows) == len(default_variants()) and (out / "study.png").stat().st_size > 1000
+    for matcher in ("nearest", "openseqslam"):
+        run_out = tmp_path / matcher
+        r = CliRunner().invoke(cli, ["run", "-d", "sad", "-p", "T1_R0.1", "-n", "40", "-m", matcher, "-o", str(run_out)])
+        assert r.exit_code == 0, r.output
+        want = json.loads((run_out / "result.json").read_text())["metrics"]
+        got = next(row for row in rows if row["matcher"] == matcher and not row["conf"])["metrics"]
+        assert got["recall_at_100p"] == want["recall_at_100p"] and got["n_correct"] == want["n_correct"]
