@@ -25,7 +25,7 @@ from .errors import ConfigError, DataError, LcdError
 from .executors import Executor
 from .locks import claim
 from .maps import INPUTS, MapSpec
-from .pipeline import RunConfig, default_run_dir, fingerprint, fingerprint_fields, run, run_name
+from .pipeline import RunConfig, default_run_dir, fingerprint, fingerprint_diff, fingerprint_fields, run, run_name
 from .protocol import Protocol
 from .result import Result
 from .threads import one_blas_thread
@@ -144,12 +144,7 @@ def staleness(cell: Cell) -> str | None:
     want, fields = wanted_fingerprint(cell)
     if got.info.get("fingerprint") == want:
         return None
-    old = got.info.get("fingerprint_fields") or {}
-    diff = sorted(k for k in fields if old.get(k) != fields[k])
-    if "config" in diff and isinstance(old.get("config"), dict):
-        diff = [k for k in diff if k != "config"] + [
-            f"config.{k}" for k in sorted(fields["config"]) if old["config"].get(k) != fields["config"][k]
-        ]
+    diff = fingerprint_diff(got.info.get("fingerprint_fields") or {}, fields) if got.info.get("fingerprint_fields") else []
     return "stale: " + (", ".join(diff) if diff else "no fingerprint recorded")
 
 

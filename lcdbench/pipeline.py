@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import functools
 import logging
 import re
 import time
@@ -83,17 +84,17 @@ def default_run_dir(config: RunConfig, root: str | Path = defaults.RESULTS_DIR) 
 def fingerprint_fields(config: RunConfig, descriptor: Descriptor | None = None, matcher: Any = None) -> dict[str, Any]:
     """Everything that determines a run's numbers (issue 15): the resolved config, the plugins'
     parameter hashes (weights hashes included), the identity of every sequence, the lcdbench
-    version. Two runs with equal fields give the same numbers."""
+    version. Two runs with equal fields give the same numbers. Sequence identities are looked up
+    once per process (a bench asks for them for every cell)."""
     from . import __version__
 
     descriptor = descriptor or registry.create("descriptor", config.descriptor, config.descriptor_conf)
     matcher = matcher or registry.create("matcher", config.matcher, config.matcher_conf)
-    dataset = registry.create_dataset(config.dataset)
     return {
         "config": config.to_dict(),
         "descriptor": descriptor.param_hash(),
         "matcher": matcher.param_hash(),
-        "sequence_identities": {s: dataset.open(s).identity() for s in config.resolved_sequences()},
+        "sequence_identities": {s: _sequence_identity(config.dataset, s) for s in config.resolved_sequences()},
         "lcdbench_version": __version__,
     }
 
@@ -101,6 +102,23 @@ def fingerprint_fields(config: RunConfig, descriptor: Descriptor | None = None, 
 def fingerprint(fields: dict[str, Any]) -> str:
     """Digest of fingerprint_fields."""
     return digest(fields, 16)
+
+
+def fingerprint_diff(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
+    """The fingerprint fields in which `a` and `b` differ, `config` broken down into
+    `config.<key>` (e.g. ['descriptor', 'config.frames'])."""
+    diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+    ca, cb = a.get("config"), b.get("config")
+    if "config" in diff and isinstance(ca, dict) and isinstance(cb, dict):
+        diff = [k for k in diff if k != "config"] + [
+            f"config.{k}" for k in sorted(set(ca) | set(cb)) if ca.get(k) != cb.get(k)
+        ]
+    return diff
+
+
+@functools.lru_cache(maxsize=None)
+def _sequence_identity(dataset: str, sequence: str) -> str:
+    return registry.create_dataset(dataset).open(sequence).identity()
 
 
 def describe_all(descriptor: Descriptor, maps: MapBatch) -> np.ndarray:

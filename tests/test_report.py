@@ -114,7 +114,9 @@ def test_other_matchers_and_controls_are_rows_never_seeds(tmp_path: Path) -> Non
 
     _copy_run(src, runs / "copy_nearest", to_nearest)
     _copy_run(src, runs / "copy_untrained", to_untrained)
-    agg = aggregate(__import__("lcdbench.reporting.collect", fromlist=["long_table"]).long_table(load_runs([runs])))
+    from lcdbench.reporting.collect import long_table
+
+    agg = aggregate(long_table(load_runs([runs])))
     cell = agg[agg.protocol == "T1_R1"].set_index("descriptor")["n_seeds"].to_dict()
     assert cell["sad · seqslam"] == 2
     assert cell["sad · nearest"] == 1

@@ -44,7 +44,7 @@ Scores (`score`), all higher = more confident:
 `seqslam` uses the defaults chosen by the matcher study in the committed report
 (`reports/sim/README.md`, "Matcher study"): a 20 m sequence, no contrast enhancement (on
 LiDAR maps without appearance change between passes it removed most of what the descriptors
-knew: sad under T1_R1 went from 60% to 0-10% recall at 100% precision with it), and the
+knew: sad under T1_R1 went from 59% recall at 100% precision without it to 0-12% with it), and the
 ratio score with an exclusion of d_thresh_m. `openseqslam` is the same matcher with
 OpenSeqSLAM's own frame-count defaults (10 / 10 / 10 frames, contrast on) and ratio score.
 

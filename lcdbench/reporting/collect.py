@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
+from ..pipeline import fingerprint_diff
 from ..result import RESULT_FILE, Result
 
 log = logging.getLogger(__name__)
@@ -68,7 +69,8 @@ def descriptor_label(info: dict) -> str:
     label = info["descriptor"]
     if conf.pop("weights", None) == "untrained":
         label += " (untrained)"
-        conf.pop("untrained_seed", None) if conf.get("untrained_seed") == 0 else None
+        if conf.get("untrained_seed") == 0:  # the default seed is not worth a label
+            del conf["untrained_seed"]
     return f"{label} [{_conf_text(conf)}]" if conf else label
 
 
@@ -102,12 +104,7 @@ def check_poolable(runs: list[Result]) -> None:
             continue
         a, b = _without_seed(first[key].info), _without_seed(r.info)
         if a != b:
-            diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
-            if "config" in diff:
-                ca, cb = a.get("config", {}), b.get("config", {})
-                diff = [k for k in diff if k != "config"] + [
-                    f"config.{k}" for k in sorted(set(ca) | set(cb)) if ca.get(k) != cb.get(k)
-                ]
+            diff = fingerprint_diff(a, b)
             raise DataError(
                 f"runs {first[key].info.get('run_dir', '?')} and {r.info.get('run_dir', '?')} ({key[0]}, {key[1]}) "
                 f"differ in {', '.join(diff)}, not only in the seed: refusing to average them"
