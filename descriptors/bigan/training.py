@@ -16,7 +16,7 @@ values), U and W follow eq. 4-5 with the remedy of reweight.py, and W acts in th
   both BiGANs, uniform random order; W from `guarded_weights` (D floor, temperature, ESS guard).
 - `reweight="sample"`: Algorithm 1's literal W as sampling probabilities with replacement (the
   first bundled run; degenerate: ESS 1-4 of 10 200).
-- `reweight="none"`: W recorded and logged, not used (synchronous updates only).
+- `reweight="none"`: D recorded every epoch, W kept uniform (synchronous updates only).
 
 The effective sample size of W and the temperature used are logged every epoch (`w_ess`,
 `w_temperature` in losses.csv). With a held-out set (maps the training never sees), every
