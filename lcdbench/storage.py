@@ -27,10 +27,11 @@ def _umask() -> int:
     return mask
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+def atomic_write_bytes(path: str | Path, data: bytes, fsync: bool = True) -> None:
     """Write `data` to `path` through a temporary file in the same folder and a rename. The
     file gets the mode a plain open() would give (0666 less the umask), not mkstemp's 0600,
-    so results on a shared file system stay readable by the group and others."""
+    so results on a shared file system stay readable by the group and others. `fsync=False`
+    skips the flush to disk (for cache entries that are checked on reading anyway)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -39,7 +40,8 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
-            os.fsync(f.fileno())
+            if fsync:
+                os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         try:

@@ -16,6 +16,12 @@ from lcdbench.sim import config as C
 from lcdbench.sim.scenario import procedural
 
 
+@pytest.fixture(autouse=True)
+def _no_scan_cache(monkeypatch: pytest.MonkeyPatch) -> None:
+    """These tests check the simulator itself, not scans read back from the scan cache."""
+    monkeypatch.setenv("LCDBENCH_SCAN_CACHE", "0")
+
+
 def revisits(poses: np.ndarray, d: float = 5.0, exclude: int = 50) -> tuple[np.ndarray, np.ndarray]:
     """Per frame: whether an earlier frame (outside `exclude`) lies within d m on the ground
     plane, and whether the nearest such frame was driven in the same direction."""

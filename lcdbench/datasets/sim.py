@@ -17,6 +17,7 @@ from ..errors import ConfigError
 from ..frames import Dataset, Sequence
 from ..sim import config as C
 from ..sim.scenario import Scenario, procedural
+from .scan_cache import cached_scan
 
 log = logging.getLogger(__name__)
 
@@ -75,8 +76,9 @@ class SimSequence(Sequence):
         if not -n <= i < n:
             raise IndexError(f"frame {i} out of range for sim sequence {self.id} ({n} frames)")
         i %= n
-        rng = C.rng(C.STREAM_NOISE, self.scenario.noise_seed, i)
-        return self.lidar.scan(self.poses[i], rng)
+        seed = self.scenario.noise_seed
+        return cached_scan(self.scenario, self.sensor, i,
+                           lambda: self.lidar.scan(self.poses[i], C.rng(C.STREAM_NOISE, seed, i)))
 
     def ranges(self, i: int) -> np.ndarray:
         """Noise-free range of every beam of frame i (inf: no return), for checks."""
