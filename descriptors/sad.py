@@ -12,7 +12,8 @@ Following OpenSeqSLAM's preprocessing (doPreprocessing / patchNormalize) on the 
 3. The feature is the normalised image flattened, float32 (size[0] * size[1] values).
 
 Distance: sum of absolute differences divided by the number of pixels (OpenSeqSLAM's
-doDifferenceMatrix), computed with scipy's cityblock cdist in blocks of query rows.
+doDifferenceMatrix), summed in float64 on all cores (`cityblock.py`, numba), the same float32
+values as scipy's cityblock cdist.
 """
 
 from __future__ import annotations
@@ -24,9 +25,6 @@ import numpy as np
 from lcdbench.descriptor import Descriptor
 from lcdbench.errors import ConfigError
 from lcdbench.maps import MapBatch
-
-#: Query rows per cdist call (bounds the float64 block cdist returns).
-_DIST_ROWS = 256
 
 
 class SAD(Descriptor):
@@ -81,16 +79,6 @@ class SAD(Descriptor):
         return self.preprocess(tv).reshape(tv.shape[0], -1)
 
     def _distance(self, query: np.ndarray, ref: np.ndarray) -> np.ndarray:
-        from scipy.spatial.distance import cdist
+        from .cityblock import cityblock
 
-        out = np.empty((query.shape[0], ref.shape[0]), dtype=np.float32)
-        if out.size == 0:
-            return out
-        dim = max(1, query.shape[1])
-        q = np.ascontiguousarray(query, dtype=np.float64)
-        r = np.ascontiguousarray(ref, dtype=np.float64)  # once, not per block inside cdist
-        for i in range(0, query.shape[0], _DIST_ROWS):
-            block = cdist(q[i : i + _DIST_ROWS], r, metric="cityblock")
-            block /= dim
-            out[i : i + _DIST_ROWS] = block
-        return out
+        return cityblock(query, ref, divisor=max(1, query.shape[1]))

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-HEAVY = ("torch", "open3d")
+HEAVY = ("torch", "open3d", "numba")
 
 
 def _imported_modules(code: str) -> set[str]:

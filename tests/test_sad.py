@@ -59,15 +59,26 @@ def test_distance_is_mean_absolute_difference() -> None:
     assert sad.distance(fq[:0], fr).shape == (0, 7)
 
 
-def test_distance_blocks_agree(monkeypatch: pytest.MonkeyPatch) -> None:
-    import lcdbench.descriptors.sad as mod
+def _old_distance(query: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """The implementation before the numba kernel: scipy's float64 cityblock, / dim, float32."""
+    from scipy.spatial.distance import cdist
 
+    d = cdist(query.astype(np.float64), ref.astype(np.float64), metric="cityblock") / max(1, query.shape[1])
+    return d.astype(np.float32)
+
+
+@pytest.mark.parametrize("shape", [(13, 9, 1024), (130, 67, 1024), (5, 3, 7), (1, 1, 256)])
+def test_distance_equals_the_old_implementation(shape: tuple[int, int, int]) -> None:
+    # every tile shape and remainder of the kernel (4 x 2 tiles, 64-reference blocks)
+    nq, nr, d = shape
     rng = np.random.default_rng(4)
-    fq = rng.normal(size=(13, 1024)).astype(np.float32)
-    fr = rng.normal(size=(9, 1024)).astype(np.float32)
-    whole = SAD().distance(fq, fr)
-    monkeypatch.setattr(mod, "_DIST_ROWS", 4)
-    np.testing.assert_array_equal(SAD().distance(fq, fr), whole)
+    fq = rng.normal(size=(nq, d)).astype(np.float32)
+    fr = rng.normal(size=(nr, d)).astype(np.float32)
+    got = SAD().distance(fq, fr)
+    assert got.dtype == np.float32
+    np.testing.assert_array_equal(got, _old_distance(fq, fr))
+    # a row or a block of rows is computed the same way as the whole
+    np.testing.assert_array_equal(SAD().distance(fq[nq // 2 :], fr), got[nq // 2 :])
 
 
 def test_nearby_views_are_closer_than_others() -> None:

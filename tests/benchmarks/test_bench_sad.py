@@ -1,5 +1,5 @@
 """SAD benchmarks: features of a batch of 64 x 64 top views (ms/frame = mean / BATCH; the paper
-reports 3.2-3.3 ms/frame) and the 2000 x 2000 distance matrix (cityblock on 1024-d features)."""
+reports 3.2-3.3 ms/frame) and the 2000 x 2000 distance matrix (cityblock on 1024-d features; target <= 0.5 s)."""
 
 from __future__ import annotations
 
@@ -30,5 +30,6 @@ def test_sad_distance_2000(benchmark) -> None:
     rng = np.random.default_rng(1)
     f = rng.normal(size=(N_DIST, 1024)).astype(np.float32)
     sad = SAD()
-    d = benchmark.pedantic(sad.distance, args=(f, f), rounds=2, iterations=1, warmup_rounds=0)
+    # the warm-up round loads (or, the first time, compiles) the numba kernel
+    d = benchmark.pedantic(sad.distance, args=(f, f), rounds=3, iterations=1, warmup_rounds=1)
     assert d.shape == (N_DIST, N_DIST)
