@@ -8,3 +8,6 @@ RESULTS_DIR = "results"
 TRAIN_SEQUENCES = "01-08"
 SEED = 0
 HELDOUT_SEQUENCE = "09"
+#: `lcdbench score`: the protocol, and the feature distance (the Descriptor default, eq. 6).
+SCORE_PROTOCOL = "revisit"
+SCORE_DISTANCE = "sqeuclidean"

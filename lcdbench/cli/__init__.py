@@ -46,9 +46,9 @@ def cli(debug: bool, verbose: int) -> None:
 
 
 def _register() -> None:
-    from . import bench, listing, report, run, show, simulate, study, train
+    from . import bench, listing, report, run, score, show, simulate, study, train
 
-    for mod in (listing, run, bench, report, train, simulate, show, study):
+    for mod in (listing, run, bench, score, report, train, simulate, show, study):
         cli.add_command(mod.command)
 
 

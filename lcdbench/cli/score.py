@@ -1,0 +1,51 @@
+"""`lcdbench score`: score features computed elsewhere under lcdbench's protocols and matchers."""
+
+from __future__ import annotations
+
+import click
+
+from .. import defaults
+from ._common import parse_settings
+
+
+@click.command("score")
+@click.option("--features", "-f", required=True, type=click.Path(dir_okay=False),
+              help="Features: .npy (n, d), or .npz with arrays 'ref' and 'query' (noisy viewpoint protocols).")
+@click.option("--poses", "-P", required=True, type=click.Path(dir_okay=False),
+              help="Poses of the n frames: KITTI (12 values a line) or TUM (t x y z qx qy qz qw), sensor-to-world, z up.")
+@click.option("--protocol", "-p", default=defaults.SCORE_PROTOCOL, show_default=True,
+              help="Protocol name (revisit, revisit_d3, T{t}_R{r}, ...) or a .toml path.")
+@click.option("--matcher", "-m", default=defaults.MATCHER, show_default=True, help="Matcher plugin (seqslam, nearest, ...).")
+@click.option("--matcher-set", "msets", multiple=True, metavar="KEY=VALUE", help="Matcher parameter (repeatable).")
+@click.option("--calib", type=click.Path(dir_okay=False), default=None,
+              help="KITTI calib.txt: KITTI camera poses become LiDAR poses with its Tr (as the kitti dataset does).")
+@click.option("--name", default=None, help="Descriptor name in the result (external:<name>; default: the features file's stem).")
+@click.option("--sequence", "-s", default=None, help="Sequence id in the result (default: the poses file's stem).")
+@click.option("--distance", default=defaults.SCORE_DISTANCE, show_default=True,
+              help="'sqeuclidean' (eq. 6 of the paper), or a descriptor plugin whose distance to use (e.g. sad, scancontext).")
+@click.option("--seed", type=int, default=None, help="Noise seed of the protocol (default: the protocol's).")
+@click.option("--simulated", is_flag=True, help="The features come from simulated data: label the result SIMULATED.")
+@click.option("--out", "-o", type=click.Path(file_okay=False), default=None,
+              help=f"Run folder (default: {defaults.RESULTS_DIR}/file-<poses>/external-<name>__<protocol>__<matcher>__...).")
+def command(features: str, poses: str, protocol: str, matcher: str, msets: tuple[str, ...], calib: str | None,
+            name: str | None, sequence: str | None, distance: str, seed: int | None, simulated: bool,
+            out: str | None) -> None:
+    """Score FEATURES computed anywhere against POSES under a protocol and matcher.
+
+    Writes result.json and arrays.npz as `lcdbench run` does (descriptor external:<name>), so
+    `lcdbench report` shows the run beside ordinary ones, and prints the table.
+    """
+    from ..protocol import load_protocol
+    from ..score import score
+    from ..tables import run_summary
+
+    proto = load_protocol(protocol)
+    if seed is not None:
+        proto = proto.with_seed(seed)
+    from . import INVOCATION
+
+    result = score(features, poses, proto, matcher=matcher, matcher_conf=parse_settings(msets, "--matcher-set"),
+                   out_dir=out, calib=calib, name=name, sequence=sequence, distance=distance, simulated=simulated,
+                   command=INVOCATION)
+    click.echo(run_summary(result))
+    click.echo(f"\nsaved {result.info['run_dir']}")

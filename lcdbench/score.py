@@ -1,0 +1,176 @@
+"""`lcdbench score`: features computed anywhere, scored under lcdbench's protocols and matchers.
+
+Features are an `.npy` (n, d) (one feature a frame: references and queries alike) or an `.npz`
+with arrays `ref` and `query` (n, d) each (query i: frame i seen from the protocol's perturbed
+viewpoint; needed by noisy viewpoint protocols). Poses are a KITTI or TUM file with n poses,
+sensor-to-world with z up (`calib` turns KITTI camera poses into LiDAR poses with `Tr`). The
+distances, matching and metrics are the pipeline's (`lcdbench.pipeline`), and the result is
+saved as `lcdbench run` saves it, with descriptor `external:<name>`, so `lcdbench report` takes
+it beside ordinary runs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import time
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import defaults, registry
+from .descriptor import Descriptor
+from .errors import ConfigError, DataError
+from .frames import pose_xy_yaw
+from .maps import MapBatch
+from .matcher import MatchGeometry
+from .protocol import Protocol
+from .result import Result
+
+log = logging.getLogger(__name__)
+
+DEFAULT_DISTANCE = defaults.SCORE_DISTANCE
+
+
+class ExternalFeatures(Descriptor):
+    """Features computed elsewhere: nothing to describe; the default distance (squared Euclidean)."""
+
+    name = "external"
+
+    def _describe(self, maps: MapBatch) -> np.ndarray:
+        raise ConfigError("external features are read from a file, not described from maps")
+
+
+def _check(path: Path, a: np.ndarray, what: str) -> np.ndarray:
+    if a.ndim != 2 or a.shape[0] < 2 or a.shape[1] < 1:
+        raise DataError(f"{path}: {what} must have shape (n, d) with n >= 2, got {a.shape}")
+    if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+        raise DataError(f"{path}: {what} must be numeric, got dtype {a.dtype}")
+    bad = np.nonzero(~np.isfinite(a).all(axis=1))[0]
+    if len(bad):
+        rows = ", ".join(map(str, bad[:5])) + (", ..." if len(bad) > 5 else "")
+        raise DataError(f"{path}: {what} has {len(bad)} non-finite row(s) ({rows})")
+    return a.astype(np.float32, copy=False)
+
+
+def load_features(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
+    """(ref, query) features of a .npy (query None: the same as ref) or a .npz with `ref` and `query`."""
+    path = Path(path)
+    try:
+        data = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise DataError(f"{path}: features file not found") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+        raise DataError(f"{path}: cannot read features ({e})") from None
+    if isinstance(data, np.ndarray):
+        return _check(path, data, "features"), None
+    with data:
+        missing = [k for k in ("ref", "query") if k not in data.files]
+        if missing:
+            raise DataError(f"{path}: .npz needs arrays 'ref' and 'query' (has: {', '.join(data.files) or 'none'})")
+        try:
+            ref, query = _check(path, data["ref"], "ref"), _check(path, data["query"], "query")
+        except (ValueError, OSError, zipfile.BadZipFile) as e:
+            raise DataError(f"{path}: cannot read features ({e})") from None
+    if ref.shape != query.shape:
+        raise DataError(f"{path}: ref {ref.shape} and query {query.shape} differ in shape")
+    return ref, query
+
+
+def load_poses(path: str | Path, calib: str | Path | None = None) -> np.ndarray:
+    """Sensor-to-world poses (n, 4, 4) of a KITTI or TUM file; KITTI camera poses become LiDAR
+    poses with calib.txt's Tr."""
+    from .datasets.kitti import camera_to_lidar, read_calib
+    from .datasets.poses import read_trajectory
+
+    traj = read_trajectory(path)
+    if calib is None:
+        return traj.poses
+    if traj.format != "kitti":
+        raise ConfigError(f"{path}: --calib turns KITTI camera poses into LiDAR poses; these are {traj.format} poses")
+    return camera_to_lidar(traj.poses, read_calib(calib)["Tr"])
+
+
+def _distance_plugin(name: str) -> Descriptor:
+    if name == DEFAULT_DISTANCE:
+        return ExternalFeatures()
+    return registry.create("descriptor", name)
+
+
+def _file_hash(*paths: str | Path | None) -> str:
+    h = hashlib.sha256()
+    for p in paths:
+        if p is not None:
+            h.update(Path(p).read_bytes())
+    return h.hexdigest()[:16]
+
+
+def score(features: str | Path, poses: str | Path, protocol: Protocol, matcher: str = defaults.MATCHER,
+          matcher_conf: dict[str, Any] | None = None, out_dir: str | Path | None = None,
+          calib: str | Path | None = None, name: str | None = None, sequence: str | None = None,
+          distance: str = DEFAULT_DISTANCE, simulated: bool = False, command: str | None = None) -> Result:
+    """Score features under a protocol and matcher; save and return the Result (default folder
+    `results/file-<poses>/external:<name>__...`). Every input is checked before anything is written."""
+    from .pipeline import RunConfig, SequenceDistances, _metrics, default_run_dir, fingerprint, match_sequence
+
+    features, poses = Path(features), Path(poses)
+    ref, query = load_features(features)
+    T = load_poses(poses, calib)
+    n = len(ref)
+    if len(T) != n:
+        raise DataError(f"{poses}: {len(T)} poses but {features} has {n} feature rows")
+    if query is None and protocol.is_noisy:
+        raise ConfigError(f"{features}: protocol {protocol.name} perturbs the query viewpoints; give an .npz with "
+                          "'ref' and 'query' features (query i seen from frame i's perturbed viewpoint)")
+    descriptor = _distance_plugin(distance)
+    m = registry.create("matcher", matcher, matcher_conf or {})
+    seq_id = sequence or poses.stem
+    label = f"external:{name or features.stem}"
+
+    xy_yaw = pose_xy_yaw(T)
+    query_vp = protocol.query_viewpoints(xy_yaw, seq_id) if protocol.is_noisy else xy_yaw
+    t0 = time.perf_counter()
+    dist = descriptor.distance(query if query is not None else ref, ref)
+    distance_s = time.perf_counter() - t0
+    geometry = MatchGeometry(xy_yaw[:, :2], query_vp[:, :2], protocol.d_thresh_m)
+    sd = SequenceDistances(seq_id=seq_id, n_frames=n, xy_yaw=xy_yaw, query_viewpoint=query_vp, dist=dist,
+                           allowed=protocol.candidates(n), geometry=geometry, scan_s=np.nan, sets_in_pass=0,
+                           mapping_s=np.nan, describe_s=np.nan, n_described=0, distance_s=distance_s,
+                           maps_from_cache=False)
+    arrays, matching_s = match_sequence(sd, protocol, m)
+    metrics = _metrics(f"sequence {seq_id}", protocol, arrays)
+
+    config = RunConfig(descriptor=label, protocol=protocol, dataset=f"file:{poses}", sequences=(seq_id,),
+                       matcher=matcher, matcher_conf=dict(matcher_conf or {}))
+    from . import __version__
+
+    external = {"features": str(features), "poses": str(poses), "calib": None if calib is None else str(calib),
+                "distance": distance, "shape": list(ref.shape), "query_features": query is not None}
+    fields = {
+        "config": config.to_dict(),
+        "descriptor": _file_hash(features) + ":" + descriptor.param_hash(),
+        "matcher": m.param_hash(),
+        "sequence_identities": {seq_id: "file-" + _file_hash(poses, calib)},
+        "lcdbench_version": __version__,
+    }
+    info = Result.make_info(
+        descriptor=label, protocol=protocol.name, matcher=matcher, dataset=config.dataset, simulated=simulated,
+        sequences=[seq_id], n_frames={seq_id: n}, seed=protocol.seed, config=config.to_dict(), command=command,
+        param_hash={"descriptor": fields["descriptor"], "matcher": m.param_hash()}, descriptor_conf={},
+        matcher_conf=m.conf, matcher_resolved={seq_id: m.resolved()} if m.resolved() else {}, external=external,
+    )
+    info["fingerprint"] = fingerprint(fields)
+    info["fingerprint_fields"] = fields
+    timings = {"matching_ms_total": 1e3 * (distance_s + matching_s)}
+    result = Result(info, metrics, {seq_id: metrics}, timings, arrays)
+    if out_dir is None:
+        out = default_run_dir(config)
+        out = out.with_name(out.name.replace(":", "-"))
+    else:
+        out = Path(out_dir)
+    result.save(out)
+    result.info["run_dir"] = str(out)
+    log.info("saved %s", out)
+    return result
