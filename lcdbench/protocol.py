@@ -2,7 +2,15 @@
 
 Protocols are TOML files (the installed `lcdbench/protocols/` folder, folders named in
 `LCDBENCH_PROTOCOL_PATH`, or a path given directly); any name `T{t}_R{r}` parses to a
-viewpoint protocol and `revisit_d{d}` to a revisit protocol with that distance threshold.
+viewpoint protocol, `revisit_d{d}` to a revisit protocol with that distance threshold and
+`revisit_T{t}_R{r}` (or `revisit_d{d}_T{t}_R{r}`) to a revisit protocol whose queries are seen
+from perturbed viewpoints.
+
+Protocol families (`ProtocolFamily`) are named lists of protocols runnable as one name in
+`lcdbench bench --protocols`: `paper` (the six of the paper's tables) and the TOML files in the
+`families/` subfolder of every protocol folder (`sweep-heading`, `sweep-translation`,
+`revisit-grid`, ...). A family with an `axis` is a noise sweep: its members differ only in that
+amplitude, and `lcdbench report` draws robustness curves against it.
 """
 
 from __future__ import annotations
@@ -27,7 +35,7 @@ PAPER_PROTOCOLS = ("T1_R1", "T5_R1", "T10_R1", "T1_R1.5", "T5_R1.5", "T10_R1.5")
 _NUM = r"(\d+(?:\.\d+)?)"
 # fullmatch only: `$` alone would also accept a trailing newline.
 _VIEWPOINT_NAME = re.compile(rf"T{_NUM}_R{_NUM}")
-_REVISIT_NAME = re.compile(rf"revisit_d{_NUM}")
+_REVISIT_NAME = re.compile(rf"revisit(?:_d{_NUM})?(?:_T{_NUM}_R{_NUM})?")
 _MODES = ("viewpoint", "revisit")
 _NOISES = ("uniform", "gaussian")
 
@@ -210,15 +218,23 @@ def load_protocol_file(path: str | Path) -> Protocol:
 
 
 def parse_protocol_name(name: str) -> Protocol | None:
-    """The protocol a `T{t}_R{r}` or `revisit_d{d}` name stands for, or None."""
+    """The protocol a `T{t}_R{r}`, `revisit_d{d}`, `revisit_T{t}_R{r}` or
+    `revisit_d{d}_T{t}_R{r}` name stands for, or None."""
     m = _VIEWPOINT_NAME.fullmatch(name)
     if m:
         t, r = float(m.group(1)), float(m.group(2))
         return Protocol(name=f"T{_fmt(t)}_R{_fmt(r)}", translation_m=t, heading_rad=r)
     m = _REVISIT_NAME.fullmatch(name)
-    if m:
-        d = float(m.group(1))
-        return Protocol(name=f"revisit_d{_fmt(d)}", mode="revisit", d_thresh_m=d)
+    if m and (m.group(1) is not None or m.group(2) is not None):
+        fields: dict = {"mode": "revisit"}
+        canonical = "revisit"
+        if m.group(1) is not None:
+            fields["d_thresh_m"] = float(m.group(1))
+            canonical += f"_d{_fmt(fields['d_thresh_m'])}"
+        if m.group(2) is not None:
+            fields["translation_m"], fields["heading_rad"] = float(m.group(2)), float(m.group(3))
+            canonical += f"_T{_fmt(fields['translation_m'])}_R{_fmt(fields['heading_rad'])}"
+        return Protocol(name=canonical, **fields)
     return None
 
 
@@ -254,16 +270,125 @@ def load_protocol(name: str, extra: tuple[str | Path, ...] = ()) -> Protocol:
     known = sorted(files)
     raise ConfigError(
         f"unknown protocol {name!r}{closest(name, known)}; known: {', '.join(known)} "
-        "(or any T{t}_R{r} / revisit_d{d} name, or a .toml path)"
+        "(or any T{t}_R{r} / revisit_d{d} / revisit_T{t}_R{r} name, or a .toml path)"
     )
 
 
+# -- families ---------------------------------------------------------------------------------
+#: Protocol fields a sweep may vary, with the unit of its axis.
+SWEEP_AXES = {"translation_m": "m", "heading_rad": "rad"}
+_FAMILY_FIELDS = ("name", "members", "axis", "description")
+
+
+@dataclass(frozen=True)
+class ProtocolFamily:
+    """A named list of protocols run together (`bench --protocols NAME`). With `axis` (a key of
+    SWEEP_AXES) it is a noise sweep: every member equals the first except in that amplitude
+    (and its name), and the amplitudes are distinct."""
+
+    name: str
+    members: tuple[str, ...]
+    axis: str | None = None
+    description: str = ""
+    source: str = ""
+
+    def protocols(self, extra: tuple[str | Path, ...] = ()) -> list[Protocol]:
+        """The member protocols, in the family's order."""
+        return [load_protocol(n, extra) for n in self.members]
+
+    def amplitudes(self, extra: tuple[str | Path, ...] = ()) -> list[float]:
+        """The swept amplitude of every member (ConfigError for a family without an axis)."""
+        if self.axis is None:
+            raise ConfigError(f"protocol family {self.name!r} is not a sweep (no axis)")
+        return [float(getattr(p, self.axis)) for p in self.protocols(extra)]
+
+    @property
+    def unit(self) -> str:
+        """The unit of the swept amplitude ('' without an axis)."""
+        return SWEEP_AXES.get(self.axis or "", "")
+
+    def check(self, extra: tuple[str | Path, ...] = ()) -> "ProtocolFamily":
+        """ConfigError (naming the source) unless every member loads and a sweep's members
+        differ only in the axis; returns self."""
+        where = self.source or f"protocol family {self.name!r}"
+        protos = self.protocols(extra)
+        if self.axis is not None:
+            if self.axis not in SWEEP_AXES:
+                raise ConfigError(f"{where}: axis must be one of {sorted(SWEEP_AXES)}, got {self.axis!r}")
+            base = dataclasses.replace(protos[0], name="_", description="", **{self.axis: 0.0})
+            for p in protos[1:]:
+                if dataclasses.replace(p, name="_", description="", **{self.axis: 0.0}) != base:
+                    raise ConfigError(f"{where}: member {p.name!r} differs from {protos[0].name!r} in more than "
+                                      f"{self.axis}")
+            amps = [getattr(p, self.axis) for p in protos]
+            if len(set(amps)) != len(amps):
+                raise ConfigError(f"{where}: members repeat an amplitude of {self.axis}: {amps}")
+        return self
+
+
+def _family_from_mapping(data: dict, name: str, source: str) -> ProtocolFamily:
+    unknown = set(data) - set(_FAMILY_FIELDS)
+    if unknown:
+        raise ConfigError(f"{source}: unknown family field(s) {sorted(unknown)}; known: {list(_FAMILY_FIELDS)}")
+    if data.get("name", name) != name:
+        raise ConfigError(f"{source}: name {data['name']!r} differs from the file name {name!r}")
+    members = data.get("members")
+    if not isinstance(members, list) or not members or not all(isinstance(m, str) and m for m in members):
+        raise ConfigError(f"{source}: members must be a non-empty list of protocol names")
+    if len(set(members)) != len(members):
+        raise ConfigError(f"{source}: members repeat a protocol")
+    axis = data.get("axis")
+    if axis is not None and not isinstance(axis, str):
+        raise ConfigError(f"{source}: axis must be a string")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise ConfigError(f"{source}: description must be a string")
+    return ProtocolFamily(name, tuple(members), axis, description, source)
+
+
+def load_family_file(path: str | Path) -> ProtocolFamily:
+    """Read one family TOML file (fields `members`, optional `axis`, `description`)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path}: invalid TOML: {e}") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read family file: {e.strerror or e}") from None
+    return _family_from_mapping(data, path.stem, str(path))
+
+
+def available_families(extra: tuple[str | Path, ...] = ()) -> dict[str, ProtocolFamily]:
+    """Every protocol family, name -> family: `paper`, then `families/*.toml` of each protocol
+    folder (earlier folders win)."""
+    found: dict[str, ProtocolFamily] = {
+        "paper": ProtocolFamily("paper", PAPER_PROTOCOLS, None, "the paper's six viewpoint protocols (Table I)",
+                                "built in"),
+    }
+    for d in protocol_dirs(extra):
+        if (d / "families").is_dir():
+            for p in sorted((d / "families").glob("*.toml")):
+                if p.stem not in found:
+                    found[p.stem] = load_family_file(p)
+    return found
+
+
 def expand_protocols(spec: str, extra: tuple[str | Path, ...] = ()) -> list[Protocol]:
-    """`paper`, `all` or a comma-separated list of names into protocols."""
-    if spec == "paper":
-        names: list[str] = list(PAPER_PROTOCOLS)
-    elif spec == "all":
-        names = list(available_protocols(extra))
-    else:
-        names = [s.strip() for s in spec.split(",") if s.strip()]
-    return [load_protocol(n, extra) for n in names]
+    """A comma-separated list of protocol names, family names (`paper`, `sweep-heading`, ...)
+    and `all` (every protocol file) into protocols, each once, in order."""
+    families = available_families(extra)
+    out: dict[str, Protocol] = {}
+    for item in (s.strip() for s in spec.split(",")):
+        if not item:
+            continue
+        if item == "all":
+            protos = [load_protocol(n, extra) for n in available_protocols(extra)]
+        elif item in families:
+            protos = families[item].check(extra).protocols(extra)
+        else:
+            protos = [load_protocol(item, extra)]
+        for p in protos:
+            out.setdefault(p.name, p)
+    if not out:
+        raise ConfigError("no protocols given")
+    return list(out.values())

@@ -13,7 +13,8 @@ from ._common import dataset_option
 
 @click.command("bench")
 @click.option("--descriptors", default="sad,2d,3d,mix", show_default=True, help="Comma-separated descriptor names, or 'all'.")
-@click.option("--protocols", default="paper", show_default=True, help="'paper' (the six), 'all' (every protocol file) or comma-separated names.")
+@click.option("--protocols", default="paper", show_default=True, help="Comma-separated protocol and family names: 'paper' (the six), 'sweep-heading', 'sweep-translation', "
+                   "'revisit-grid' (lcdbench list shows them), 'all' (every protocol file), T{t}_R{r}, ...")
 @dataset_option
 @click.option("--seeds", type=int, default=1, show_default=True, help="Noise seeds per cell (the protocol's seed, +1, ...).")
 @click.option("--jobs", "-j", type=int, default=1, show_default=True, help="Parallel local worker processes (also the LocalCluster size with --executor dask).")

@@ -1,8 +1,8 @@
 """Find saved runs and aggregate their metrics over noise seeds (pandas).
 
 Runs are grouped by everything that determines them except the noise seed: a table row is a
-descriptor with its parameters (e.g. `mix (untrained)`) under one matcher with its parameters
-(`row_label`), and two runs of one row and protocol whose fingerprints differ in anything but
+descriptor with its parameters, map frame and rotation search (e.g. `mix (untrained)`,
+`mix (world) K=48`) under one matcher with its parameters (`row_label`), and two runs of one row and protocol whose fingerprints differ in anything but
 the seed (other frames, weights, simulator version, ...) are refused with an error naming both
 runs and the field, never averaged.
 """
@@ -25,6 +25,7 @@ log = logging.getLogger(__name__)
 METRIC_COLUMNS = (
     "recall_paper", "recall_strict", "roc_auc", "max_f1", "average_precision",
     "descriptor_ms_per_frame", "mapping_ms_per_frame", "matching_ms_total",
+    "top1_correct", "matching_ms_per_frame",
 )
 
 
@@ -63,15 +64,51 @@ def _conf_text(conf: dict) -> str:
     return ", ".join(f"{k}={v}" for k, v in sorted(conf.items()))
 
 
+#: The label of the upper-bound rows (lcdbench.matchers.oracle), in every table.
+ORACLE_LABEL = "ORACLE: upper bound from true poses"
+#: The map frame of runs that do not record one (before issue 14).
+DEFAULT_MAP_FRAME = "heading"
+
+
+def rotations(info: dict) -> int:
+    """K of a run's rotation search: `config.rotations`, else top-level `rotations`, else 1
+    (runs from before the option)."""
+    k = (info.get("config") or {}).get("rotations", info.get("rotations", 1))
+    return int(k) if k is not None else 1
+
+
+def map_frame(info: dict) -> str:
+    """A run's map frame: `config.mapper_conf.frame`, else top-level `map_frame`, else heading."""
+    mconf = (info.get("config") or {}).get("mapper_conf") or {}
+    return str(mconf.get("frame", info.get("map_frame") or DEFAULT_MAP_FRAME))
+
+
+def is_upper_bound(info: dict) -> bool:
+    """Whether a run is an oracle (upper-bound) run rather than a descriptor's."""
+    return bool(info.get("upper_bound")) or info.get("matcher") == "oracle"
+
+
 def descriptor_label(info: dict) -> str:
-    """`mix`, `mix (untrained)`, `sad [threads=1]`: the descriptor with its user parameters."""
+    """`mix`, `mix (untrained)`, `mix (world) K=48`, `sad [threads=1]`: the descriptor with its
+    user parameters, the map frame when not `heading` and K when the rotation search is on."""
     conf = dict((info.get("config") or {}).get("descriptor_conf") or {})
     label = info["descriptor"]
     if conf.pop("weights", None) == "untrained":
         label += " (untrained)"
         if conf.get("untrained_seed") == 0:  # the default seed is not worth a label
             del conf["untrained_seed"]
-    return f"{label} [{_conf_text(conf)}]" if conf else label
+    frame = map_frame(info)
+    if frame != DEFAULT_MAP_FRAME:
+        label += f" ({frame})"
+    k = rotations(info)
+    if k != 1:
+        label += f" K={k}"
+    mconf = {k2: v for k2, v in ((info.get("config") or {}).get("mapper_conf") or {}).items() if k2 != "frame"}
+    if conf:
+        label += f" [{_conf_text(conf)}]"
+    if mconf:
+        label += f" [map: {_conf_text(mconf)}]"
+    return label
 
 
 def matcher_label(info: dict) -> str:
@@ -82,7 +119,10 @@ def matcher_label(info: dict) -> str:
 
 
 def row_label(info: dict) -> str:
-    """A table row: descriptor label · matcher label."""
+    """A table row: descriptor label · matcher label (ORACLE_LABEL for the report's derived
+    upper-bound runs, reporting.ceiling)."""
+    if info.get("upper_bound"):
+        return ORACLE_LABEL
     return f"{descriptor_label(info)} · {matcher_label(info)}"
 
 
@@ -116,17 +156,23 @@ def _f(x: object) -> float:
 
 
 def long_table(runs: list[Result]):
-    """One row per run: its row label (as `descriptor`), protocol, seed, dataset, matcher and the
-    scalar metrics."""
+    """One row per run: its row label (as `descriptor`), protocol, seed, dataset, matcher, K, map
+    frame and the scalar metrics; `top1_correct` = correct matches / queries with a true match
+    (the strict recall with every match accepted)."""
     import pandas as pd
 
     rows = []
     for r in runs:
         m, t = r.metrics, r.timings
         rec = m.get("recall_at_100p", {})
+        n_frames = sum((r.info.get("n_frames") or {}).values()) or np.nan
+        n_true = m.get("n_true")
         rows.append({
             "descriptor": row_label(r.info), "protocol": r.info["protocol"], "seed": r.info.get("seed", 0),
             "dataset": r.info.get("dataset"), "matcher": r.info.get("matcher"),
+            "rotations": rotations(r.info), "map_frame": map_frame(r.info),
+            "top1_correct": _f(m.get("n_correct")) / n_true if n_true else np.nan,
+            "matching_ms_per_frame": _f(t.get("matching_ms_total")) / n_frames,
             "recall_paper": _f(rec.get("paper")), "recall_strict": _f(rec.get("strict")),
             "roc_auc": _f(m.get("roc_auc")), "max_f1": _f(m.get("max_f1")),
             "average_precision": _f(m.get("average_precision")),
@@ -139,7 +185,7 @@ def long_table(runs: list[Result]):
 
 def aggregate(df):
     """Mean, sample std (ddof=1; NaN for one seed) and count over seeds per descriptor x protocol."""
-    g = df.groupby(["descriptor", "protocol"], sort=False)[list(METRIC_COLUMNS)]
+    g = df.groupby(["descriptor", "protocol"], sort=False)[[c for c in METRIC_COLUMNS if c in df]]
     mean = g.mean().add_suffix("_mean")
     std = g.std(ddof=1).add_suffix("_std")
     n = g.size().rename("n_seeds")

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..result import Result
-from .markdown import DESCRIPTOR_ORDER, _PROTOCOL_ORDER, _order
+from .grid import order_protocols, order_rows
 
 log = logging.getLogger(__name__)
 
@@ -36,29 +36,36 @@ def _pooled(runs: list[Result], label: str, protocol: str) -> dict[str, np.ndarr
     return {k: np.concatenate([np.asarray(r.arrays[k])[m] for r, m in zip(sel, keep)]) for k in keys}
 
 
-def pr_curves(runs: list[Result], out_dir: Path, simulated: bool) -> list[tuple[str, str]]:
-    """One PNG per protocol with every descriptor's PR curve (paper convention, seeds pooled)."""
+def pr_curves(runs: list[Result], out_dir: Path, simulated: bool,
+              protocols: list[str] | None = None) -> list[tuple[str, str]]:
+    """One PNG per protocol (of `protocols`, default all) with every row's PR curve (paper
+    convention, seeds pooled); the upper bound in black in every panel."""
     from ..metrics import pr_curve
 
     plt = _pyplot()
-    from .collect import row_label
+    from .collect import ORACLE_LABEL, row_label
 
-    labels = _order(sorted({row_label(r.info) for r in runs}), DESCRIPTOR_ORDER)
-    matchers = list(dict.fromkeys(label.partition(" · ")[2] for label in labels))
-    protos = _order(sorted({r.info["protocol"] for r in runs}), _PROTOCOL_ORDER)
+    labels = order_rows([row_label(r.info) for r in runs])
+    matchers = list(dict.fromkeys(label.partition(" · ")[2] for label in labels if label != ORACLE_LABEL))
+    protos = order_protocols([r.info["protocol"] for r in runs if protocols is None or r.info["protocol"] in protocols])
+    extra = ((", dotted: rotation search" if any(" K=" in lb for lb in labels) else "")
+             + (", black: the upper bound from true poses" if ORACLE_LABEL in labels else ""))
     made = []
     for p in protos:
         fig, axes = plt.subplots(1, len(matchers), figsize=(4.2 * len(matchers), 3.8), dpi=_DPI, squeeze=False)
         for ax, m in zip(axes[0], matchers):
             for label in labels:
-                if label.partition(" · ")[2] != m:
+                if label.partition(" · ")[2] != m and label != ORACLE_LABEL:
                     continue
                 a = _pooled(runs, label, p)
                 if a is None:
                     continue
                 prec, rec, _ = pr_curve(a["score"], a["correct"], a["has_true_match"])
                 d = label.partition(" · ")[0]
-                ax.plot(rec, prec, label=d, lw=1.4, ls="--" if "(untrained)" in d else "-")
+                if label == ORACLE_LABEL:
+                    ax.plot(rec, prec, label=d, lw=1.4, color="black", ls=(0, (4, 2)))
+                    continue
+                ax.plot(rec, prec, label=d, lw=1.4, ls="--" if "(untrained)" in d else ":" if " K=" in d else "-")
             ax.set(xlim=(0, 1), ylim=(0, 1.02), xlabel="recall", ylabel="precision",
                    title=f"{p}, {m}" + (" (SIMULATED)" if simulated else ""))
             ax.grid(alpha=0.3)
@@ -68,15 +75,15 @@ def pr_curves(runs: list[Result], out_dir: Path, simulated: bool) -> list[tuple[
         fig.savefig(out_dir / name)
         plt.close(fig)
         made.append((f"PR curves under {p}, every descriptor, one panel per matcher, seeds pooled "
-                     "(as the paper's Fig. 6; dashed: untrained controls)", name))
+                     "(as the paper's Fig. 6; dashed: untrained controls" + extra + ")", name))
     return made
 
 
 def auc_bars(agg, out_dir: Path, simulated: bool) -> list[tuple[str, str]]:
     """Grouped bars of ROC AUC per protocol and descriptor with std error bars (Fig. 7)."""
     plt = _pyplot()
-    descs = _order(list(dict.fromkeys(agg["descriptor"])), DESCRIPTOR_ORDER)
-    protos = _order(list(dict.fromkeys(agg["protocol"])), _PROTOCOL_ORDER)
+    descs = order_rows(list(agg["descriptor"]))
+    protos = order_protocols(list(agg["protocol"]))
     idx = {(r.descriptor, r.protocol): r for r in agg.itertuples()}
     fig, ax = plt.subplots(figsize=(max(6, 0.35 * len(protos) * len(descs) + 2), 4.2), dpi=_DPI)
     w = 0.8 / max(1, len(descs))

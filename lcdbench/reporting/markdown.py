@@ -2,81 +2,18 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 from .. import paper_reference
-from ..protocol import PAPER_PROTOCOLS
+from ..protocol import PAPER_PROTOCOLS, Protocol, ProtocolFamily
 from ..result import Result
-
-#: Descriptors in the order of the paper's tables; others follow alphabetically.
-DESCRIPTOR_ORDER = ("sad", "2d", "3d", "mix", "mix-async", "scancontext", "m2dp")
-_PROTOCOL_ORDER = (*PAPER_PROTOCOLS, "T0_R0", "revisit")
-
-
-def _sort_key(name: str) -> tuple:
-    from ..protocol import parse_protocol_name
-
-    p = parse_protocol_name(name)
-    # other T{t}_R{r} protocols by heading noise, then translation; everything else by name
-    return (0, p.heading_rad, p.translation_m, name) if p is not None and p.mode == "viewpoint" else (1, 0, 0, name)
-
-
-def _row_key(label: str) -> tuple:
-    """Rows `descriptor[ (untrained)][ [params]] · matcher[ [params]]`: paper order of the
-    descriptor, trained before untrained, then the matcher order."""
-    from .collect import MATCHER_ORDER
-
-    desc, _, matcher = label.partition(" · ")
-    base = desc.split(" ")[0]
-    m = matcher.split(" ")[0]
-    di = DESCRIPTOR_ORDER.index(base) if base in DESCRIPTOR_ORDER else len(DESCRIPTOR_ORDER)
-    mi = MATCHER_ORDER.index(m) if m in MATCHER_ORDER else len(MATCHER_ORDER)
-    return (di, base, "(untrained)" in desc, desc, mi, matcher)
-
-
-def _order(values: list[str], preferred: tuple[str, ...]) -> list[str]:
-    if preferred is DESCRIPTOR_ORDER:
-        return sorted(values, key=_row_key)
-    first = [v for v in preferred if v in values]
-    return first + sorted((v for v in values if v not in preferred), key=_sort_key)
-
-
-def _cell(mean: float, std: float, n: int, scale: float, digits: int) -> str:
-    if mean is None or (isinstance(mean, float) and math.isnan(mean)):
-        return "n/a"
-    s = f"{scale * mean:.{digits}f}"
-    if n > 1 and not math.isnan(std):
-        s += f" ± {scale * std:.{digits}f}"
-    return s
-
-
-def pivot(agg, metric: str, scale: float = 1.0, digits: int = 3) -> tuple[list[str], list[list[str]]]:
-    """Descriptor x protocol table of `metric` as 'mean ± std' strings."""
-    descs = _order(list(dict.fromkeys(agg["descriptor"])), DESCRIPTOR_ORDER)
-    protos = _order(list(dict.fromkeys(agg["protocol"])), _PROTOCOL_ORDER)
-    idx = {(r.descriptor, r.protocol): r for r in agg.itertuples()}
-    rows = []
-    for d in descs:
-        row = [d]
-        for p in protos:
-            r = idx.get((d, p))
-            row.append("—" if r is None else _cell(getattr(r, f"{metric}_mean"), getattr(r, f"{metric}_std"),
-                                                   r.n_seeds, scale, digits))
-        rows.append(row)
-    return ["descriptor · matcher", *protos], rows
-
-
-def _md_table(headers: list[str], rows: list[list[str]]) -> str:
-    from tabulate import tabulate
-
-    return tabulate(rows, headers=headers, tablefmt="github", disable_numparse=True)
-
+from . import grid, sections
+from .collect import ORACLE_LABEL
 
 def _paper_table(table: dict[str, dict[str, float]], descs: list[str], scale: float, digits: int) -> str | None:
     descs = list(dict.fromkeys(d.split(" ")[0] for d in descs))
     rows = [[d, *(f"{scale * table[d][p]:.{digits}f}" for p in PAPER_PROTOCOLS)] for d in descs if d in table]
-    return _md_table(["descriptor", *PAPER_PROTOCOLS], rows) if rows else None
+    return grid.md_table(["descriptor", *PAPER_PROTOCOLS], rows) if rows else None
 
 
 def _unique(runs: list[Result], key) -> list[Any]:
@@ -119,7 +56,7 @@ def header(runs: list[Result], report_command: str | None = None) -> list[str]:
         ["machine", "; ".join(machines)],
         ["created (UTC)", f"{created[0]} to {created[-1]}" if created else "?"],
     ]
-    out += [_md_table(["", ""], rows), ""]
+    out += [grid.md_table(["", ""], rows), ""]
     commands = [c for c in _unique(runs, lambda r: r.info.get("command")) if c]
     if report_command:
         commands.append(report_command)
@@ -141,10 +78,17 @@ def header(runs: list[Result], report_command: str | None = None) -> list[str]:
 
 
 def render(runs: list[Result], agg, figures: list[tuple[str, str]], notes: str | None = None,
-           report_command: str | None = None) -> str:
+           report_command: str | None = None, protocols: dict[str, Protocol] | None = None,
+           families: dict[str, ProtocolFamily] | None = None, sweep_figs: dict[str, tuple[str, str]] | None = None,
+           long=None) -> str:
     """The whole markdown report; `figures` are (caption, relative path) pairs, `notes` the
-    author's discussion placed after the header."""
-    descs = _order(list(dict.fromkeys(agg["descriptor"])), DESCRIPTOR_ORDER)
+    author's discussion placed after the header. `runs` are the runs the report was made from
+    (the upper-bound rows of `agg` are derived from them, reporting.ceiling); `protocols` maps
+    protocol names to the runs' protocols, `families` gives the sweeps, `sweep_figs` their
+    figures by family name and `long` the per-run table (for the cost of rotation search)."""
+    protocols = protocols or {}
+    lay = sections.layout(agg, protocols, families or {})
+    descs = lay.plain
     counts = sorted({int(n) for n in agg["n_seeds"]}) if len(agg) else [0]
     seeds_note = (f"mean ± std over {counts[0]} noise seeds per cell" if len(counts) == 1 and counts[0] > 1
                   else "one noise seed per cell" if counts == [1]
@@ -155,10 +99,15 @@ def render(runs: list[Result], agg, figures: list[tuple[str, str]], notes: str |
         out += ["## Discussion", "", notes.strip(), ""]
     sim = any(r.info.get("simulated") for r in runs)
     ours = "ours (SIMULATED)" if sim else "ours"
+    main_rows = lay.plain + ([ORACLE_LABEL] if (agg["descriptor"] == ORACLE_LABEL).any() else [])
 
-    def section(title: str, metric: str, scale: float, digits: int, note: str) -> list[str]:
-        h, rows = pivot(agg, metric, scale, digits)
-        return [f"## {title}", "", f"{note} — {ours}, {seeds_note}.", "", _md_table(h, rows), ""]
+    def section(title: str, metric: str, scale: float, digits: int, note: str, rows: list[str] = main_rows,
+                protos: list[str] = lay.main_protos) -> list[str]:
+        rows = [r for r in rows if sections._has(agg, r, protos)]
+        if not rows or not protos:
+            return []
+        h, body = grid.pivot(agg, metric, scale, digits, rows=rows, protos=protos)
+        return [f"## {title}", "", f"{note} — {ours}, {seeds_note}.", "", grid.md_table(h, body), ""]
 
     out += ["Rows are a descriptor under one matcher (`seqslam` with this version's defaults, `nearest` = "
             "single-frame nearest neighbour, ...); `(untrained)` rows are the same networks at their seeded random "
@@ -166,25 +115,33 @@ def render(runs: list[Result], agg, figures: list[tuple[str, str]], notes: str |
     out += section("Recall at 100% precision, paper convention (Table I)", "recall_paper", 100, 1,
                    "Percent; a false negative is a correct match rejected by the threshold")
     paper = _paper_table(paper_reference.RECALL_AT_100P, descs, 100, 1)
-    if paper:
+    if paper and lay.main_protos:
         out += [f"The paper's Table I, for comparison ({paper_reference.SOURCE}), percent:", "", paper, ""]
     out += section("Recall at 100% precision, strict convention", "recall_strict", 100, 1,
                    "Percent; a false negative is any query with a true match not accepted correctly")
     out += section("ROC AUC (the paper's Fig. 7 as a table)", "roc_auc", 1, 3, "Area under the ROC curve")
     out += section("Maximum F1", "max_f1", 1, 3, "Best F1 over thresholds, paper convention")
     out += section("Average precision", "average_precision", 1, 3, "scikit-learn average precision, paper convention")
+    out += sections.variant_sections(agg, lay, ours, seeds_note)
+    out += sections.revisit_section(agg, lay, protocols, ours, seeds_note)
+    out += sections.robustness_section(agg, lay, sweep_figs or {}, ours, seeds_note)
+    out += sections.ceiling_section(agg, protocols, ours)
+    timed = lay.main_protos + lay.revisit_protos
     out += section("Feature inference time, ms per frame (Table III)", "descriptor_ms_per_frame", 1, 2,
-                   "Batched, wall clock, on the machine above")
+                   "Batched, wall clock, on the machine above", lay.plain, timed)
     paper = _paper_table(paper_reference.INFERENCE_MS, descs, 1, 1)
     if paper:
         out += [f"The paper's Table III, for comparison ({paper_reference.SOURCE}), ms per frame:", "", paper, ""]
     out += section("Mapping time, ms per frame", "mapping_ms_per_frame", 1, 2,
                    "Local map update plus viewpoint extraction, scan simulation or reading excluded, as recorded by "
-                   "the pass that built the maps (a bench builds every viewpoint set of a sequence in one pass)")
+                   "the pass that built the maps (a bench builds every viewpoint set of a sequence in one pass)",
+                   lay.plain, timed)
     out += section("Matching time, ms per run", "matching_ms_total", 1, 0,
-                   "Distance matrix plus matcher, all sequences of a run")
-    h, rows = pivot(agg.assign(n_mean=agg["n_seeds"], n_std=float("nan")), "n", 1, 0)
-    out += ["## Seeds per cell", "", "Number of noise seeds averaged in each cell above.", "", _md_table(h, rows), ""]
+                   "Distance matrix plus matcher, all sequences of a run", lay.plain, timed)
+    if long is not None:
+        out += sections.cost_section(long, lay)
+    h, rows = grid.pivot(agg.assign(n_mean=agg["n_seeds"], n_std=float("nan")), "n", 1, 0, rows=lay.labels)
+    out += ["## Seeds per cell", "", "Number of noise seeds averaged in each cell above.", "", grid.md_table(h, rows), ""]
     if figures:
         out += ["## Figures", ""]
         for caption, path in figures:

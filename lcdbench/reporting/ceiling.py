@@ -1,0 +1,108 @@
+"""The upper-bound rows of a report: the oracle of lcdbench.matchers.oracle, recomputed from the
+viewpoints saved in the runs' arrays.
+
+Every run of a protocol and noise seed saves the same query viewpoints (`query_viewpoint`) and
+true poses (`true_xy_yaw`) per query, whatever its descriptor: the noise depends only on the
+protocol, its seed and the sequence. So one oracle run per (protocol, seed) is derived from any of
+them, without the dataset and without runs under the `oracle` matcher, and becomes an ordinary
+Result labelled ORACLE_LABEL: it is aggregated over seeds and rendered like any other row. Its
+score is the oracle's default, a perfect confidence (minus the pick's error), so its strict recall
+at 100% precision is the protocol's cap.
+"""
+
+from __future__ import annotations
+
+import logging
+import warnings
+from typing import Any
+
+import numpy as np
+
+from ..matchers.oracle import oracle_matches
+from ..metrics import lcd_metrics
+from ..protocol import Protocol, load_protocol
+from ..result import Result
+from .collect import is_upper_bound
+
+log = logging.getLogger(__name__)
+
+_NEEDED = ("sequence", "query_index", "query_viewpoint", "true_xy_yaw")
+
+
+def run_protocol(info: dict[str, Any]) -> Protocol:
+    """The Protocol a run used: from its resolved config, else by its name."""
+    d = (info.get("config") or {}).get("protocol")
+    if isinstance(d, dict):
+        d = dict(d)
+        d["test_sequences"] = tuple(d.get("test_sequences") or ("00",))
+        return Protocol(**d)
+    return load_protocol(info["protocol"]).with_seed(int(info.get("seed", 0)))
+
+
+def oracle_arrays(protocol: Protocol, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Per-query arrays of the oracle on the viewpoints of one run (sequence by sequence, in the
+    run's order): the reference set is each sequence at its true poses, as in the pipeline."""
+    seq = np.asarray(arrays["sequence"])
+    out: dict[str, list[np.ndarray]] = {k: [] for k in ("sequence", "query_index", "pred_ref", "score", "correct",
+                                                        "has_true_match", "query_viewpoint", "true_xy_yaw")}
+    for s in dict.fromkeys(seq.tolist()):
+        sel = np.nonzero(seq == s)[0]
+        sel = sel[np.argsort(np.asarray(arrays["query_index"])[sel], kind="stable")]
+        true = np.asarray(arrays["true_xy_yaw"], dtype=np.float64)[sel]
+        vp = np.asarray(arrays["query_viewpoint"], dtype=np.float64)[sel]
+        m = oracle_matches(vp[:, :2], true[:, :2], protocol.candidates(len(sel)), true[:, :2])
+        out["sequence"].append(seq[sel])
+        out["query_index"].append(np.asarray(arrays["query_index"])[sel])
+        out["pred_ref"].append(m.pred_ref)
+        out["score"].append(m.score)
+        out["correct"].append(protocol.is_correct(true, m.pred_ref))
+        out["has_true_match"].append(protocol.true_matches(true))
+        out["query_viewpoint"].append(vp)
+        out["true_xy_yaw"].append(true)
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def _oracle_result(src: Result) -> Result:
+    protocol = run_protocol(src.info)
+    arrays = oracle_arrays(protocol, src.arrays)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # e.g. "every match is correct": the bound is often perfect
+        metrics = lcd_metrics(arrays["score"], arrays["correct"], arrays["has_true_match"], arrays["pred_ref"] >= 0)
+        per_seq = {}
+        for s in dict.fromkeys(arrays["sequence"].tolist()):
+            k = arrays["sequence"] == s
+            per_seq[s] = lcd_metrics(arrays["score"][k], arrays["correct"][k], arrays["has_true_match"][k],
+                                     arrays["pred_ref"][k] >= 0)
+    keep = ("protocol", "seed", "dataset", "simulated", "sequences", "n_frames", "machine", "versions",
+            "lcdbench_version", "git_commit", "created_utc", "schema_version")
+    info = {k: src.info[k] for k in keep if k in src.info}
+    config = src.info.get("config") or {}
+    fields = src.info.get("fingerprint_fields") or {}
+    info.update({
+        "descriptor": "oracle", "matcher": "oracle", "upper_bound": True,
+        "derived_from": src.info.get("run_dir"),
+        "config": {k: config[k] for k in ("protocol", "dataset", "sequences", "frames") if k in config},
+        "fingerprint_fields": {
+            "config": {k: config[k] for k in ("protocol", "dataset", "sequences", "frames") if k in config},
+            "sequence_identities": fields.get("sequence_identities"),
+        },
+    })
+    return Result(info, metrics, per_seq, {}, arrays)
+
+
+def oracle_runs(runs: list[Result]) -> list[Result]:
+    """One oracle Result per (protocol, seed) among the runs whose arrays hold the viewpoints
+    (runs under the `oracle` matcher are not used: they compute the same thing). Runs of one
+    protocol and seed on other frames or sequences than the first are left out with a warning."""
+    first: dict[tuple[str, int], Result] = {}
+    for r in runs:
+        if is_upper_bound(r.info) or not all(k in r.arrays for k in _NEEDED):
+            continue
+        key = (r.info["protocol"], int(r.info.get("seed", 0)))
+        if key not in first:
+            first[key] = r
+        elif (r.info.get("n_frames"), r.info.get("sequences")) != (first[key].info.get("n_frames"),
+                                                                    first[key].info.get("sequences")):
+            log.warning("upper bound of %s seed %d: %s covers other frames than %s; the bound uses the latter",
+                        key[0], key[1], r.info.get("run_dir"), first[key].info.get("run_dir"))
+    return [_oracle_result(r) for r in first.values()]

@@ -1,0 +1,203 @@
+"""The report's sections beyond the paper grid: rotation search and map frames beside the plain
+rows, the revisit grid, the robustness sweeps, the protocol ceiling and the cost of each K.
+
+`layout()` decides which rows and protocols go where: the paper grid (markdown.render) holds the
+plain rows (K = 1, heading-aligned maps) and the upper bound under every viewpoint protocol that
+is a paper protocol or not part of a drawn sweep; the variants (K > 1, other map frames) sit
+beside their plain row in sections of their own; revisit protocols and sweep members have
+sections of their own with every row. Every run is in at least one table.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..protocol import PAPER_PROTOCOLS, Protocol, ProtocolFamily
+from .collect import ORACLE_LABEL
+from .grid import cell, label_parts, md_table, order_protocols, order_rows, pivot
+from .sweeps import Sweep, drawn_sweeps
+
+#: The metric tables of the variant, revisit and sweep sections: column, title, scale, digits.
+COMPACT_METRICS = (
+    ("recall_paper", "Recall at 100% precision, paper convention, percent", 100, 1),
+    ("recall_strict", "Recall at 100% precision, strict convention, percent", 100, 1),
+    ("roc_auc", "ROC AUC", 1, 3),
+    ("average_precision", "Average precision", 1, 3),
+)
+
+
+@dataclass
+class Layout:
+    """Where each row and protocol of a report goes (module docstring)."""
+
+    labels: list[str]
+    plain: list[str]
+    main_protos: list[str]
+    revisit_protos: list[str]
+    sweeps: list[Sweep]
+    k_groups: list[list[str]] = field(default_factory=list)
+    frame_groups: list[list[str]] = field(default_factory=list)
+
+
+def _groups(labels: list[str], vary: str, k_first: bool) -> list[list[str]]:
+    """Labels that differ only in `vary` ('k' or 'frame'), for groups with a non-default value."""
+    by: dict[tuple, list[str]] = {}
+    for lb in labels:
+        p = label_parts(lb)
+        key = (p["base"], p["untrained"], p["rest"], p["matcher"], p["frame"] if vary == "k" else p["k"])
+        by.setdefault(key, []).append(lb)
+    default = 1 if vary == "k" else ""
+    groups = [order_rows(g, k_first) for g in by.values() if any(label_parts(x)[vary] != default for x in g)]
+    return sorted(groups, key=lambda g: order_rows(labels, k_first).index(g[0]))
+
+
+def layout(agg, protocols: dict[str, Protocol], families: dict[str, ProtocolFamily]) -> Layout:
+    """The Layout of the aggregated table `agg`; `protocols` maps each protocol name to the
+    protocol the runs used (its mode), `families` are the known protocol families."""
+    labels = [lb for lb in order_rows(list(agg["descriptor"])) if lb != ORACLE_LABEL]
+    protos = order_protocols(list(agg["protocol"]))
+    revisit = [p for p in protos if p in protocols and protocols[p].mode == "revisit"]
+    sweeps = drawn_sweeps(protos, families)
+    swept = {m for s in sweeps for m in s.amplitudes} - set(PAPER_PROTOCOLS)
+    main = [p for p in protos if p not in revisit and p not in swept]
+    plain = [lb for lb in labels if label_parts(lb)["k"] == 1 and not label_parts(lb)["frame"]]
+    return Layout(labels, plain, main, revisit, sweeps, _groups(labels, "k", False), _groups(labels, "frame", True))
+
+
+def _has(agg, label: str, protos: list[str]) -> bool:
+    return bool(((agg["descriptor"] == label) & agg["protocol"].isin(protos)).any())
+
+
+def metric_tables(agg, rows: list[str], protos: list[str], ours: str, seeds_note: str,
+                  headers: list[str] | None = None, level: str = "###") -> list[str]:
+    """The COMPACT_METRICS tables of `rows` x `protos` (rows without a run there left out)."""
+    rows = [r for r in rows if _has(agg, r, protos)]
+    if not rows or not protos:
+        return []
+    out = []
+    for metric, title, scale, digits in COMPACT_METRICS:
+        h, body = pivot(agg, metric, scale, digits, rows=rows, protos=protos, headers=headers)
+        out += [f"{level} {title}", "", f"{ours}, {seeds_note}.", "", md_table(h, body), ""]
+    return out
+
+
+def variant_sections(agg, lay: Layout, ours: str, seeds_note: str) -> list[str]:
+    """The paper grid with rotation search beside the plain rows, and both map frames."""
+    out: list[str] = []
+    protos = lay.main_protos
+    if lay.k_groups:
+        rows = [lb for g in lay.k_groups for lb in g]
+        out += ["## Paper grid with rotation search", "",
+                "Each row with `K=k` matched every query at k headings (the perturbed one + 2πj/k) and kept the "
+                "least distance; it sits beside the same descriptor and matcher without the search. Descriptors "
+                "that are rotation invariant by construction skip the search (the result records the effective K).",
+                "", *metric_tables(agg, rows, protos, ours, seeds_note)]
+    if lay.frame_groups:
+        rows = [lb for g in lay.frame_groups for lb in g]
+        out += ["## Map frames", "",
+                "Rows without a frame cut heading-aligned maps (x forward); `(world)` rows cut maps whose axes "
+                "are the world's, centred on the viewpoint (north-up), so heading noise does not rotate them.",
+                "", *metric_tables(agg, rows, protos, ours, seeds_note)]
+    return out
+
+
+def revisit_section(agg, lay: Layout, protocols: dict[str, Protocol], ours: str, seeds_note: str) -> list[str]:
+    """Every row under the revisit protocols, the upper bound last."""
+    if not lay.revisit_protos:
+        return []
+    desc = "; ".join(f"`{p}`: " + (f"queries seen from viewpoints perturbed by up to {protocols[p].translation_m:g} m "
+                                   f"and {protocols[p].heading_rad:g} rad" if protocols[p].is_noisy else "as recorded")
+                     for p in lay.revisit_protos)
+    rows = lay.labels + [ORACLE_LABEL]
+    return ["## Revisit grid", "",
+            "Queries are matched to earlier frames outside the exclusion window; a query has a true loop when an "
+            f"earlier frame lies within d_thresh of it ({desc}).", "",
+            *metric_tables(agg, rows, lay.revisit_protos, ours, seeds_note)]
+
+
+def robustness_section(agg, lay: Layout, sweep_figs: dict[str, tuple[str, str]], ours: str,
+                       seeds_note: str) -> list[str]:
+    """Per drawn sweep: its figure and tables with the amplitudes as columns."""
+    if not lay.sweeps:
+        return []
+    out = ["## Robustness to viewpoint noise", "",
+           "Each sweep varies one noise amplitude and holds the other fixed; every descriptor, map frame, K and "
+           "matcher is one line. The tables give the numbers behind the curves.", ""]
+    for s in lay.sweeps:
+        protos = sorted(s.amplitudes, key=s.amplitudes.get)
+        headers = [f"{s.amplitudes[p]:g} {s.family.unit}" for p in protos]
+        out += [f"### `{s.family.name}`: {s.fixed_text()}", "", f"{s.family.description}; protocols "
+                + ", ".join(f"`{p}`" for p in protos) + ".", ""]
+        if s.family.name in sweep_figs:
+            caption, path = sweep_figs[s.family.name]
+            out += [f"![{caption}]({path})", "", f"*{caption}*", ""]
+        out += metric_tables(agg, lay.labels + [ORACLE_LABEL], protos, ours, seeds_note, headers, level="####")
+    return out
+
+
+def ceiling_section(agg, protocols: dict[str, Protocol], ours: str) -> list[str]:
+    """The upper bound per protocol: its fraction of correct picks, the cap on the strict recall
+    of a single-frame matcher, beside the best row's strict recall at 100% precision."""
+    ora = agg[agg["descriptor"] == ORACLE_LABEL]
+    if ora.empty:
+        return []
+    rows, capped = [], []
+    for p in order_protocols(list(ora["protocol"])):
+        r = next(ora[ora["protocol"] == p].itertuples())
+        proto = protocols.get(p)
+        fields = [proto.mode, f"{proto.translation_m:g}", f"{proto.heading_rad:g}", f"{proto.d_thresh_m:g}"] \
+            if proto else ["?"] * 4
+        others = agg[(agg["protocol"] == p) & (agg["descriptor"] != ORACLE_LABEL)].dropna(subset=["recall_strict_mean"])
+        others = others.set_index("descriptor").loc[order_rows(list(others["descriptor"]))].reset_index()
+        best = others.loc[others["recall_strict_mean"].idxmax()] if len(others) else None  # ties: table order
+        best_text = "—" if best is None else (f"{cell(best.recall_strict_mean, best.recall_strict_std, best.n_seeds, 100, 1)}"
+                                               f" ({best.descriptor})")
+        rows.append([p, *fields, cell(r.top1_correct_mean, r.top1_correct_std, r.n_seeds, 100, 1), best_text,
+                     str(r.n_seeds)])
+        if np.isfinite(r.top1_correct_mean) and r.top1_correct_mean < 0.995:
+            capped.append(f"`{p}` {100 * r.top1_correct_mean:.1f}%")
+    cap = ("Strict recall is capped by the protocol, not the descriptor, under " + ", ".join(capped) + "."
+           if capped else "No protocol here caps the strict recall below 99.5%.")
+    return ["## Protocol ceiling (upper bound)", "",
+            f"The **{ORACLE_LABEL}** row in every table is not a method: for each query it picks the candidate "
+            "reference whose true position is nearest the viewpoint the query map was cut at, what a descriptor "
+            "recognising the place of the view perfectly would pick frame by frame, and scores it with a perfect "
+            "confidence (minus the pick's true error; `lcdbench.matchers.oracle`, recomputed from each run's "
+            "saved viewpoints). Under translation noise that reference is often farther than d_thresh from the "
+            "query's true position, so even the oracle is counted wrong: its fraction of correct picks, which is "
+            "its strict recall at 100% precision, is the most a single-frame matcher can reach under the "
+            "protocol. Sequence matching can exceed it, because the noise is drawn independently per frame. "
+            + cap, "",
+            f"{ours}, mean ± std over the noise seeds:", "",
+            md_table(["protocol", "mode", "T (m)", "R (rad)", "d_thresh (m)", "cap: oracle correct, %",
+                      "best row: strict recall at 100% precision, %", "seeds"], rows), ""]
+
+
+def cost_section(df, lay: Layout) -> list[str]:
+    """Per-frame cost of each K from the runs' timings, beside K = 1 (mean over every run of the
+    row, all protocols and seeds)."""
+    if not lay.k_groups:
+        return []
+    cols = ("mapping_ms_per_frame", "descriptor_ms_per_frame", "matching_ms_per_frame")
+    rows = []
+    for g in lay.k_groups:
+        base = None
+        for lb in g:
+            sub = df[df["descriptor"] == lb]
+            if sub.empty:
+                continue
+            vals = [float(np.nanmean(sub[c])) if sub[c].notna().any() else np.nan for c in cols]
+            total = float(np.nansum(vals))
+            base = total if label_parts(lb)["k"] == 1 else base
+            ratio = f"{total / base:.2f}×" if base else "—"
+            rows.append([lb, str(label_parts(lb)["k"]), *(f"{v:.2f}" if np.isfinite(v) else "n/a" for v in vals),
+                         f"{total:.2f}", ratio, str(len(sub))])
+    return ["## Cost of rotation search", "",
+            "Milliseconds per query frame on the machine above, mean over every run of the row (all protocols and "
+            "seeds): local map update plus the cut of every viewpoint set (`mapping`), feature inference "
+            "(`description`, as the run recorded it), distances plus matcher (`matching`, the run's total over its "
+            "frames).", "",
+            md_table(["descriptor · matcher", "K", "mapping", "description", "matching", "total", "vs K = 1", "runs"],
+                     rows), ""]
