@@ -56,7 +56,8 @@ def test_trajectory_is_driveable(seq: str) -> None:
     np.testing.assert_allclose(rot @ rot.transpose(0, 2, 1), np.broadcast_to(np.eye(3), rot.shape), atol=1e-9)
     assert (poses[:, 2, 2] > 0.999).all()  # z up, gentle slope
     speed = np.linalg.norm(np.diff(poses[:, :2, 3], axis=0), axis=1) * C.RATE_HZ
-    assert speed.min() > 4.9 and speed.max() < 12.1
+    vmin, vmax = C.CITY.speed_mps
+    assert speed.min() > vmin - 0.1 and speed.max() < vmax + 0.1
     yaw = pose_xy_yaw(poses)[:, 2]
     turn = np.abs(np.angle(np.exp(1j * np.diff(yaw))))
     assert turn.max() < 0.25  # no U-turns (< 2.5 rad/s)

@@ -3,6 +3,8 @@ worlds built around a given route."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -21,7 +23,9 @@ def _agreement(seq: SimSequence, i: int, stride: int = 4) -> tuple[float, int]:
     pose = seq.poses[i]
     mesh = seq.ranges(i)[::stride]
     dirs = lidar.dirs[::stride].astype(np.float64) @ pose[:3, :3].T
-    exact = oracle.cast(lidar.world, pose[:3, 3], dirs, C.SENSOR.max_range_m, C.SENSOR.min_range_m)
+    # The moving objects of frame i join the static world's boxes.
+    world = dataclasses.replace(lidar.world, boxes=np.concatenate([lidar.world.boxes, seq.boxes(i)]))
+    exact = oracle.cast(world, pose[:3, 3], dirs, C.SENSOR.max_range_m, C.SENSOR.min_range_m)
     hit_a, hit_b = np.isfinite(mesh), np.isfinite(exact)
     close = np.zeros_like(hit_a)
     both = hit_a & hit_b
@@ -31,6 +35,7 @@ def _agreement(seq: SimSequence, i: int, stride: int = 4) -> tuple[float, int]:
 
 def test_raycaster_agrees_with_oracle() -> None:
     seq = SimDataset().open("00")
+    assert len(seq.boxes(400)) > 50  # parked cars, traffic, pedestrians, bins
     agree, hits = _agreement(seq, 400)
     assert hits > 20_000
     assert agree >= 0.999
@@ -68,7 +73,7 @@ def test_world_around_route_keeps_the_road_clear() -> None:
     scen = along_route(route, seq="00")
     np.testing.assert_allclose(scen.poses[:, :2, 3], route[:, :2, 3])
     world = scen.build_world()
-    assert len(world.boxes) > 50 and len(world.cylinders) > 20
+    assert len(world.boxes) > 50 and len(world.cylinders) > 10 and len(world.slots) > 10
     path = np.array([scen.poses[:, :2, 3]]).reshape(-1, 2)
     dense = np.concatenate([np.linspace(a, b, 20) for a, b in zip(path[:-1], path[1:])])
     corners = box_corners(world.boxes)[:, :4, :2]
@@ -79,7 +84,8 @@ def test_world_around_route_keeps_the_road_clear() -> None:
     d_box = tree.query(centres)[0]
     d_cyl = tree.query(world.cylinders[:, :2])[0] - world.cylinders[:, 2]
     thin = world.cylinders[:, 2] < 0.3  # trunks and poles stand on the sidewalk or beyond
-    assert d_box.min() > 2.5  # parked cars keep clear of the lane
+    assert d_box.min() > 2.5
+    assert tree.query(world.slots[:, :2])[0].min() > 3.4  # parking spaces keep clear of the lane
     assert d_cyl[thin].min() > C.CITY.road_half_width_m - 0.6
     assert d_cyl.min() > 3.5  # crowns may overhang the kerb a little
 

@@ -27,7 +27,8 @@ _LOCK = threading.Lock()
 
 
 def _caster(scenario: Scenario, sensor: C.SensorConfig):
-    """The LidarSim of a scenario's world, shared by sequences with the same world."""
+    """The LidarSim of a scenario's world and the world's Dynamics, shared by sequences with the
+    same world."""
     from ..sim.sensor import LidarSim
 
     key = scenario.world_key + repr(sensor)
@@ -35,12 +36,13 @@ def _caster(scenario: Scenario, sensor: C.SensorConfig):
         if key in _CASTERS:
             _CASTERS.move_to_end(key)
             return _CASTERS[key]
-    sim = LidarSim(scenario.build_world(), sensor)
+    world = scenario.build_world()
+    entry = (LidarSim(world, sensor), scenario.build_dynamics(world))
     with _LOCK:
-        _CASTERS[key] = sim
+        _CASTERS[key] = entry
         while len(_CASTERS) > _CASTERS_MAX:
             _CASTERS.popitem(last=False)
-    return sim
+    return entry
 
 
 class SimSequence(Sequence):
@@ -69,20 +71,35 @@ class SimSequence(Sequence):
         """The ray caster of this sequence's world (built on first use)."""
         if self._sim is None:
             self._sim = _caster(self.scenario, self.sensor)
-        return self._sim
+        return self._sim[0]
+
+    @property
+    def dynamics(self):
+        """What moves in this sequence's world (lcdbench.sim.dynamics.Dynamics)."""
+        if self._sim is None:
+            self._sim = _caster(self.scenario, self.sensor)
+        return self._sim[1]
+
+    def time_of(self, i: int) -> float:
+        """The dynamics' clock at frame i (seconds since the sequence's first frame)."""
+        return float(self.times[i] - self.times[0])
+
+    def boxes(self, i: int) -> np.ndarray:
+        """The moving objects (boxes, lcdbench.sim.world.BOX_COLS) within sensor range at frame i."""
+        return self.dynamics.boxes(self.time_of(i), self.poses[i][:2, 3], self.sensor.max_range_m)
 
     def points(self, i: int) -> np.ndarray:
         n = len(self)
         if not -n <= i < n:
             raise IndexError(f"frame {i} out of range for sim sequence {self.id} ({n} frames)")
         i %= n
-        seed = self.scenario.noise_seed
-        return cached_scan(self.scenario, self.sensor, i,
-                           lambda: self.lidar.scan(self.poses[i], C.rng(C.STREAM_NOISE, seed, i)))
+        rng = C.rng(C.STREAM_NOISE, self.scenario.noise_seed, i)
+        return self.lidar.scan(self.poses[i], rng, self.boxes(i))
 
     def ranges(self, i: int) -> np.ndarray:
-        """Noise-free range of every beam of frame i (inf: no return), for checks."""
-        return self.lidar.ranges(self.poses[i])
+        """Noise-free range of every beam of frame i (inf: no return) to the first surface, moving
+        objects included, for checks."""
+        return self.lidar.ranges(self.poses[i], self.boxes(i))
 
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)

@@ -3,10 +3,16 @@
 config.py     sequence table (lengths, revisit styles), sensor and city parameters, SIM_VERSION
 roads.py      the road grid and routes with same- and opposite-direction revisits
 trajectory.py rounded lane paths, speed profiles at 10 Hz, poses on the sloped ground
-world.py      the static world: boxes, vertical cylinders, ground plane, reflectance raster
+world.py      the static world: boxes, vertical cylinders, ground plane, reflectance raster, slots
+dynamics.py   what changes with time: parked cars and small objects per slot, traffic, pedestrians
+traffic.py    building a scenario's dynamics (traffic kept clear of the ego car)
+boxcast.py    analytic ray casting of the moving boxes, per frame, in a window of the beam pattern
 placer.py     placement bookkeeping (roads kept clear, solids kept apart)
 city.py       what stands along the streets: buildings, trees, poles, walls, parked cars
 scenario.py   a sequence's poses plus the recipe of its world (procedural or along a route)
 sensor.py     HDL-64E beam pattern and return model, ray cast with Open3D's RaycastingScene
+              (static world, porous surfaces passed through) plus the moving boxes
 oracle.py     an independent analytic numpy caster that checks sensor.py in the tests
+revisit_stats.py  revisit geometry of a trajectory (offsets, headings), real vs simulated
+topview_stats.py  top-view statistics of local maps of a few scans, real vs simulated
 """

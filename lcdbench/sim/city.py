@@ -14,7 +14,8 @@ from scipy.ndimage import gaussian_filter
 
 from .config import CityConfig
 from .placer import CAR, FREE, SIDEWALK, SOLID, THIN, Part, Placer, StreetSide
-from .world import MAT_FACADE, MAT_VEGETATION, World
+from .dynamics import SLOT_BIKE, SLOT_BIN, SLOT_KERB_CAR, SLOT_LOT_CAR
+from .world import MAT_FACADE, MAT_FENCE, MAT_SOLID, MAT_VEGETATION, World
 
 log = logging.getLogger(__name__)
 
@@ -85,22 +86,14 @@ class _City:
         return self.p.place(side, s, v, [Part("cyl", 0, 0, r, r, 0.0, self.u(0.6, 1.6), _r(self.rng, "hedge"), mat=MAT_VEGETATION)],
                             self.lot, THIN)
 
-    def car(self, side: StreetSide, s: float, v: float, yaw: float = 0.0, dmin: float | None = None) -> bool:
-        """A parked car: body box on wheels' clearance plus a glassy cabin (vans sometimes)."""
-        van = self.rng.random() < 0.15
-        ln = self.u(4.8, 5.6) if van else self.u(3.9, 4.8)
-        wd = self.u(1.8, 2.0) if van else self.u(1.68, 1.88)
-        body = self.u(0.65, 0.85)
-        top = self.u(1.9, 2.3) if van else self.u(1.35, 1.6)
-        paint = _r(self.rng, "car")
-        parts = [Part("box", 0, 0, ln / 2, wd / 2, 0.28, 0.28 + body, paint)]
-        if van:
-            parts.append(Part("box", 0.1 * ln, 0, ln * 0.4, wd / 2 - 0.04, 0.28 + body, top, paint, check=False, mark=False))
-        else:
-            parts.append(Part("box", -0.06 * ln, 0, ln * 0.27, wd / 2 - 0.1, 0.28 + body, top,
-                              _r(self.rng, "glass"), check=False, mark=False))
+    def car(self, side: StreetSide, s: float, v: float, yaw: float = 0.0, dmin: float | None = None,
+            p: float = 0.8, kind: int = SLOT_KERB_CAR) -> bool:
+        """A parking space: a slot whose car (any size up to a van's) comes and goes
+        (dynamics.py), present with probability p."""
+        parts = [Part("box", 0, 0, 2.8, 1.0, 0.28, 2.3, 0.0)]
         yaw += float(self.rng.normal(0, 0.03))
-        return self.p.place(side, s, v, parts, self.hw - 2.0 if dmin is None else dmin, CAR, yaw_jitter=yaw)
+        return self.p.place(side, s, v, parts, self.hw - 2.0 if dmin is None else dmin, CAR, yaw_jitter=yaw,
+                            slot=(kind, p))
 
     def lamp(self, side: StreetSide, s: float) -> bool:
         """A street lamp by the kerb: pole, arm over the road, lamp head."""
@@ -165,7 +158,7 @@ class _City:
 
     def wall(self, side: StreetSide, s: float, v: float, length: float, height: float, thick: float, mat: str) -> bool:
         """A wall, fence or hedge parallel to the street."""
-        kind = MAT_VEGETATION if mat == "hedge" else 0
+        kind = {"hedge": MAT_VEGETATION, "fence": MAT_FENCE}.get(mat, MAT_SOLID)
         return self.p.place(side, s, v, [Part("box", 0, 0, length / 2, thick / 2, 0.0, height, _r(self.rng, mat), mat=kind)],
                             self.lot - 0.3, SOLID, allow=(FREE, SIDEWALK))
 
@@ -224,8 +217,7 @@ class _City:
             row_v = self.lot + 1.0 + 2.6
             k = s + 1.5
             while k < s + w - 1.5 and setback > 7:
-                if self.rng.random() < 0.55:
-                    self.car(side, k, row_v, yaw=np.pi / 2, dmin=self.lot)
+                self.car(side, k, row_v, yaw=np.pi / 2, dmin=self.lot, p=0.55, kind=SLOT_LOT_CAR)
                 k += self.u(2.5, 3.0)
             if self.rng.random() < 0.5:
                 self.lamp(side, s + w / 2)
@@ -299,19 +291,24 @@ class _City:
                 s += self.u(25, 40)
         if self.rng.random() < 0.3:
             self.sign(side, s0 + self.u(0, 3))
-        if self.rng.random() < 0.4:  # bins and bollards at the back of the sidewalk
-            for _ in range(int(self.rng.integers(1, 4))):
-                hs = self.u(0.2, 0.35)
-                self.p.place(side, self.u(s0, s1), self.lot - 0.4,
-                             [Part("box", 0, 0, hs, hs, 0.0, self.u(0.8, 1.2), _r(self.rng, "wall"))],
-                             self.hw + 0.5, THIN, allow=(FREE, SIDEWALK))
+        if self.rng.random() < 0.5:  # bins and bicycles at the back of the sidewalk (they come and go)
+            for _ in range(int(self.rng.integers(1, 5))):
+                bike = self.rng.random() < 0.35
+                hu, hv = (0.9, 0.35) if bike else (0.35, 0.35)
+                self.p.place(side, self.u(s0, s1), self.lot - 0.4, [Part("box", 0, 0, hu, hv, 0.0, 1.2, 0.0)],
+                             self.hw + 0.5, THIN, allow=(FREE, SIDEWALK),
+                             slot=(SLOT_BIKE, 0.5) if bike else (SLOT_BIN, 0.75))
+        if self.rng.random() < 0.3:  # bollards
+            for _ in range(int(self.rng.integers(2, 6))):
+                self.p.place(side, self.u(s0, s1), self.hw + 0.35,
+                             [Part("cyl", 0, 0, 0.08, 0.08, 0.0, self.u(0.8, 1.0), _r(self.rng, "pole"))],
+                             self.hw + 0.2, THIN, allow=(FREE, SIDEWALK))
         if self.rng.random() < 0.8:  # parked cars along the kerb
             s = s0 + self.u(3, 6)
             dense = self.u(0.6, 0.95)
             while s < s1 - 3:
                 slot = self.u(5.5, 7.0)
-                if self.rng.random() < dense:
-                    self.car(side, s + slot / 2, self.hw - 1.05)
+                self.car(side, s + slot / 2, self.hw - 1.05, p=dense)
                 s += slot
 
 

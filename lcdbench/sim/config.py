@@ -7,7 +7,10 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 #: Bumped whenever a change alters simulated scans or poses (part of every sim identity()).
-SIM_VERSION = "sim-9"
+#: sim-10: revisits as varied as KITTI's (lane offsets, swerves, corner radii, 3-12.5 m/s), a world
+#: that changes (parked cars and bins come and go, traffic, pedestrians), porous foliage and fences
+#: that rays pass through; cached maps of sim-9 do not apply.
+SIM_VERSION = "sim-10"
 
 #: Root of every random stream of the simulator (world, route, speed, per-frame noise).
 SEED_ROOT = 20180611
@@ -62,8 +65,10 @@ class SensorConfig:
     soft_range_m: float = 80.0  # and times 1 / (1 + (r / soft_range_m)^8): KITTI has ~nothing past 80 m
     intensity_noise: float = 0.08  # multiplicative, standard deviation
     intensity_offset: float = 0.02  # subtracted before clipping: dark, far targets read 0
-    vegetation_keep: float = 0.55  # crowns and hedges are porous: fewer returns ...
-    vegetation_depth_m: float = 0.4  # ... scattered this deep into the foliage
+    vegetation_stop: float = 0.5  # crowns and hedges are porous: a ray stops at a surface this often ...
+    vegetation_depth_m: float = 0.4  # ... scattered this deep into the foliage, else goes on through
+    fence_stop: float = 0.3  # fences (railings, mesh): most rays pass
+    porous_passes: int = 3  # at most this many porous surfaces passed per ray
     glass_keep: float = 0.2  # facade windows (bands per floor and bay) return rarely
     floor_m: float = 3.0
     bay_m: float = 2.6
@@ -91,11 +96,14 @@ class CityConfig:
     node_jitter_m: float = 5.0
     road_half_width_m: float = 5.5
     sidewalk_m: float = 2.0
-    lane_offset_m: float = 1.8  # the ego car drives this far right of the centre line
+    lane_offset_m: float = 0.45  # the ego car drives this far right of the centre line on average ...
+    lane_wander_m: float = 0.25  # ... wandering this much (slowly, differently on every pass) ...
+    swerve_per_km: float = 4.0  # ... and swerving (overtaking, lane changes) this often ...
+    swerve_m: tuple[float, float] = (0.5, 1.4)  # ... this far to either side
+    turn_radius_m: tuple[float, float] = (6.0, 14.0)  # every pass takes every corner its own way
     max_slope: float = 0.015  # ground gradient
     body_tilt_rad: float = 0.005  # amplitude of the car's slow roll and pitch
-    turn_radius_m: float = 9.0
-    speed_mps: tuple[float, float] = (5.0, 12.0)
+    speed_mps: tuple[float, float] = (3.0, 12.5)  # KITTI 00: 5th-95th percentile 3.8-12.5 m/s
     raster_m: float = 0.5
 
     def as_dict(self) -> dict:
@@ -121,4 +129,4 @@ def rng(*stream: int) -> np.random.Generator:
 
 
 #: Stream ids (second key of rng()).
-STREAM_CITY, STREAM_ROUTE, STREAM_SPEED, STREAM_NOISE, STREAM_WORLD = 1, 2, 3, 4, 5
+STREAM_CITY, STREAM_ROUTE, STREAM_SPEED, STREAM_NOISE, STREAM_WORLD, STREAM_DYNAMIC = 1, 2, 3, 4, 5, 6

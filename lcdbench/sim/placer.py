@@ -81,6 +81,7 @@ class Placer:
         self.plane = np.asarray(plane, dtype=np.float64)
         self.boxes: list[tuple] = []
         self.cyls: list[tuple] = []
+        self.slots: list[tuple] = []
 
     # -- footprints -----------------------------------------------------------------------
     def _cells(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
@@ -153,9 +154,12 @@ class Placer:
         self.cyls.append((cx, cy, r, z0, gz + h1, refl, mat))
 
     def place(self, side: StreetSide, s: float, v0: float, parts: list[Part], dmin: float, code: int,
-              allow: tuple[int, ...] = (FREE,), yaw_jitter: float = 0.0) -> bool:
+              allow: tuple[int, ...] = (FREE,), yaw_jitter: float = 0.0,
+              slot: tuple[int, float] | None = None) -> bool:
         """Place an object anchored at arc length s, v0 metres out from a street's centre line,
-        turned by yaw_jitter: all its parts or none."""
+        turned by yaw_jitter: all its parts or none. With slot = (kind, probability) the parts
+        only reserve their footprint, and a slot (dynamics.SLOT_COLS) is recorded at the anchor
+        for an object that comes and goes."""
         if s < 0 or s > side.length:
             return False
         p, h, t, n = side.frame(s)
@@ -177,9 +181,13 @@ class Placer:
                 if not ok:
                     return False
             placed.append((part, c, mark))
+        if slot is not None:
+            self.slots.append((anchor[0], anchor[1], yaw, slot[0], slot[1], self.ground_z(anchor[0], anchor[1])))
         for part, c, mark in placed:
             if part.mark:
                 self.mark(mark, code)
+            if slot is not None:
+                continue
             if part.kind == "box":
                 self.add_box(c[0], c[1], yaw, part.hu, part.hv, part.h0, part.h1, part.refl, part.mat)
             else:
@@ -195,4 +203,5 @@ class Placer:
             refl_map=ground_refl.astype(np.float32),
             refl_origin=(float(self.origin[0]), float(self.origin[1])),
             refl_res=self.res,
+            slots=np.array(self.slots, dtype=np.float64).reshape(-1, 6),
         )

@@ -12,20 +12,22 @@ from typing import Callable
 import numpy as np
 
 from . import config as C
+from .dynamics import Dynamics
 from .world import World
 
 
 @dataclass(frozen=True)
 class Scenario:
-    """What a simulated sequence needs: poses, times, how to build its world, and the
-    parameters that determine both (hashed into identity())."""
+    """What a simulated sequence needs: poses, times, how to build its world and what moves in
+    it, and the parameters that determine all of them (hashed into identity())."""
 
     poses: np.ndarray  # (n, 4, 4) sensor-to-world
     times: np.ndarray  # (n,)
     build_world: Callable[[], World]
-    world_key: str  # equal keys build equal worlds
+    world_key: str  # equal keys build equal worlds and equal dynamics
     noise_seed: int
     params: dict
+    build_dynamics: Callable[[World], Dynamics]
 
     def identity(self) -> str:
         """Hash of the simulator version, the parameters and the poses (no scan simulated)."""
@@ -40,6 +42,28 @@ def _build(streets: list[np.ndarray], plane: np.ndarray, conf: C.CityConfig, see
     from .city import build_world
 
     return build_world(streets, plane, conf, C.rng(C.STREAM_WORLD, seed), trim_ends=grid, markings=grid)
+
+
+def _dynamics(routes: list[np.ndarray], streets: list[np.ndarray], poses: np.ndarray, times: np.ndarray,
+              conf: C.CityConfig, seed: int, world: World) -> Dynamics:
+    """Build a scenario's dynamics (module level so that scenarios pickle)."""
+    from .traffic import build_dynamics
+
+    return build_dynamics(world, routes, streets, poses, times, conf, C.rng(C.STREAM_DYNAMIC, seed))
+
+
+def _grid_traffic(grid, streets: list[np.ndarray], duration_s: float, rng: np.random.Generator) -> list[np.ndarray]:
+    """Centre lines of the candidate movers: random drives through the grid, long enough to
+    last the sequence."""
+    from .roads import _walk
+    from .traffic import MOVER_SPEED_MPS, traffic_count
+
+    out = []
+    for _ in range(traffic_count(streets)):
+        start = (int(rng.integers(grid.n)), int(rng.integers(grid.n)))
+        nodes = _walk(grid, rng, [start], MOVER_SPEED_MPS[1] * duration_s + 150.0, straight=0.6)
+        out.append(np.array([grid.pos(v) for v in nodes]))
+    return out
 
 
 def _city_plane(rng: np.random.Generator, conf: C.CityConfig) -> np.ndarray:
@@ -69,12 +93,16 @@ def procedural(seq: str, frames: int | None = None, spec: C.SeqSpec | None = Non
     poses = poses_on_plane(xy, yaw, plane, sensor.mount_height_m)
     poses = body_motion(poses, C.rng(C.STREAM_SPEED, k, 1), conf.body_tilt_rad)[:n]
     streets = grid.streets()
+    full_times = np.arange(spec.frames) / C.RATE_HZ
+    full_poses = poses_on_plane(xy, yaw, plane, sensor.mount_height_m)
+    traffic = _grid_traffic(grid, streets, float(full_times[-1]), C.rng(C.STREAM_DYNAMIC, k, 1))
+    dyn = partial(_dynamics, traffic, streets, full_poses, full_times, conf, k)
 
     build = partial(_build, streets, plane, conf, k, True)
     params = {"kind": "procedural", "seq": seq, "spec": vars(spec), "frames": n,
               "city": conf.as_dict(), "sensor": sensor.as_dict()}
     world_key = f"procedural:{seq}:{C.SIM_VERSION}:{json.dumps([vars(spec), conf.as_dict()], sort_keys=True)}"
-    return Scenario(poses, np.arange(n) / C.RATE_HZ, build, world_key, k, params)
+    return Scenario(poses, np.arange(n) / C.RATE_HZ, build, world_key, k, params, dyn)
 
 
 def along_route(route_poses: np.ndarray, seq: str = "00", frames: int | None = None,
@@ -104,7 +132,13 @@ def along_route(route_poses: np.ndarray, seq: str = "00", frames: int | None = N
     build = partial(_build, [street], plane, conf, k, False)
     if times is None:
         times = np.arange(len(route_poses)) / C.RATE_HZ
+    from .traffic import traffic_count
+
+    full_poses = poses_on_plane(xy, yaw, plane, sensor.mount_height_m)
+    n_cars = traffic_count([street])
+    traffic = [street if j % 2 == 0 else street[::-1] for j in range(n_cars)]
+    dyn = partial(_dynamics, traffic, [street], full_poses, np.asarray(times, np.float64) - float(times[0]), conf, k)
     params = {"kind": "route", "route": digest, "seq": seq, "frames": n, "city": conf.as_dict(),
               "sensor": sensor.as_dict()}
     world_key = f"route:{digest}:{C.SIM_VERSION}:{json.dumps(conf.as_dict(), sort_keys=True)}"
-    return Scenario(poses, np.asarray(times, dtype=np.float64)[:n], build, world_key, k, params)
+    return Scenario(poses, np.asarray(times, dtype=np.float64)[:n], build, world_key, k, params, dyn)

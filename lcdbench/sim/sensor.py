@@ -9,7 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from .config import SensorConfig
-from .world import MAT_FACADE, MAT_VEGETATION, World, box_corners
+from .boxcast import cast_boxes
+from .world import MAT_FACADE, MAT_SOLID, MAT_VEGETATION, POROUS, World, box_corners
 
 #: Triangles of a box over its corners (bottom 0-3, top 4-7, counter-clockwise).
 _BOX_TRIS = np.array(
@@ -121,6 +122,8 @@ class LidarSim:
         self.tri_axis = np.concatenate([attrs["axis"], np.zeros((1, 2), np.float32)])
         self._refl_o = np.array(world.refl_origin, dtype=np.float32)
         self._refl_inv = np.float32(1.0 / world.refl_res)
+        self._el = np.radians(sensor.elevations_deg())
+        self._porous = np.isin(np.arange(256), POROUS)
 
     def cast(self, pose: np.ndarray) -> dict[str, np.ndarray]:
         """Noise-free cast from a sensor-to-world pose: t_hit (inf: no hit), geometry_ids,
@@ -139,31 +142,76 @@ class LidarSim:
         res["rays"] = rays
         return res
 
-    def ranges(self, pose: np.ndarray) -> np.ndarray:
-        """Noise-free range of every beam (inf where nothing is hit within range)."""
-        t = self.cast(pose)["t_hit"].astype(np.float64)
+    def ranges(self, pose: np.ndarray, boxes: np.ndarray | None = None) -> np.ndarray:
+        """Noise-free range of every beam (inf where nothing is hit within range) to the static
+        world's first surface or the nearest of `boxes` (the moving objects), whichever is nearer."""
+        out = self.cast(pose)
+        t = out["t_hit"].astype(np.float64)
+        if boxes is not None and len(boxes):
+            t = np.minimum(t, cast_boxes(boxes, pose, out["rays"][:, 3:], self._el, self.sensor.n_azimuth, t_limit=out["t_hit"])[0])
         t[(t > self.sensor.max_range_m) | (t < self.sensor.min_range_m)] = np.inf
         return t
 
-    def scan(self, pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """One scan (N, 4) float32 x, y, z, intensity in the sensor frame, with range noise,
-        dropout and intensity drawn from rng (a fixed number of draws per scan)."""
+    def _surfaces(self, pose: np.ndarray, rng: np.random.Generator, boxes: np.ndarray | None):
+        """Where each ray returns from: range, |cos| of incidence, reflectance, material, primitive
+        (triangle) and world directions. Porous surfaces (foliage, fences) stop a ray with
+        probability vegetation_stop / fence_stop; the others go on through them (up to
+        porous_passes times), so that what stands behind a hedge or inside a crown shows too."""
+        sen = self.sensor
+        out = self.cast(pose)
+        t = out["t_hit"].copy()
+        d_world = out["rays"][:, 3:]
+        o = pose[:3, 3].astype(np.float32)
+        none = len(self.tri_refl) - 1
+        prim = np.where(out["geometry_ids"] == self.objects_id, out["primitive_ids"], none)
+        prim = np.minimum(prim, none)
+        cos = np.abs(np.einsum("ij,ij->i", out["primitive_normals"], d_world))
+        refl = self.tri_refl[prim]
+        g = np.flatnonzero(out["geometry_ids"] == self.ground_id)
+        refl[g] = self._ground_refl(o[0] + d_world[g, 0] * t[g], o[1] + d_world[g, 1] * t[g])
+        mat = self.tri_mat[prim]
+        step = np.float32(0.1)  # through a fence in one step; foliage's far side is another surface
+        for _ in range(sen.porous_passes):
+            cand = np.flatnonzero(self._porous[mat] & (t <= sen.max_range_m))
+            if not len(cand):
+                break
+            stop = np.where(mat[cand] == MAT_VEGETATION, np.float32(sen.vegetation_stop), np.float32(sen.fence_stop))
+            go = cand[rng.random(len(cand), dtype=np.float32) >= stop]
+            if not len(go):
+                break
+            rays = np.empty((len(go), 6), np.float32)
+            t0 = t[go] + step
+            rays[:, :3] = o + d_world[go] * t0[:, None]
+            rays[:, 3:] = d_world[go]
+            sub = self.scene.cast_rays(self._o3c.Tensor.from_numpy(rays))
+            th, gid = sub["t_hit"].numpy(), sub["geometry_ids"].numpy()
+            p = np.minimum(np.where(gid == self.objects_id, sub["primitive_ids"].numpy(), none), none)
+            t[go] = t0 + th
+            prim[go] = p
+            cos[go] = np.abs(np.einsum("ij,ij->i", sub["primitive_normals"].numpy(), d_world[go]))
+            refl[go] = self.tri_refl[p]
+            mat[go] = self.tri_mat[p]
+            gg = np.flatnonzero(gid == self.ground_id)
+            if len(gg):
+                hit = rays[gg, :3] + d_world[go[gg]] * th[gg, None]
+                refl[go[gg]] = self._ground_refl(hit[:, 0], hit[:, 1])
+        if boxes is not None and len(boxes):
+            tb, cb, rb = cast_boxes(boxes, pose, d_world, self._el, sen.n_azimuth, t_limit=t)
+            near = np.flatnonzero(tb < t)
+            t[near], cos[near], refl[near], mat[near], prim[near] = tb[near], cb[near], rb[near], MAT_SOLID, none
+        return t, cos, refl, mat, prim, d_world
+
+    def scan(self, pose: np.ndarray, rng: np.random.Generator, boxes: np.ndarray | None = None) -> np.ndarray:
+        """One scan (N, 4) float32 x, y, z, intensity in the sensor frame of the static world and
+        the moving `boxes` (world.BOX_COLS), with range noise, dropout and intensity drawn from
+        rng (deterministic for a seed)."""
         sen = self.sensor
         f32 = np.float32
-        out = self.cast(pose)
         n = len(self.dirs)
-        t = out["t_hit"]
+        t, cos, refl, mat, prim, d_world = self._surfaces(pose, rng, boxes)
         valid = (t <= sen.max_range_m) & (t >= sen.min_range_m)
         t = np.where(valid, t, f32(1.0))
-        d_world = out["rays"][:, 3:]
-        cos = np.abs(np.einsum("ij,ij->i", out["primitive_normals"], d_world))
-        prim = np.where(out["geometry_ids"] == self.objects_id, out["primitive_ids"], len(self.tri_refl) - 1)
-        prim = np.minimum(prim, len(self.tri_refl) - 1)
-        refl = self.tri_refl[prim]
-        mat = self.tri_mat[prim]
         o = pose[:3, 3].astype(np.float32)
-        g = np.flatnonzero((out["geometry_ids"] == self.ground_id) & valid)
-        refl[g] = self._ground_refl(o[0] + d_world[g, 0] * t[g], o[1] + d_world[g, 1] * t[g])
         # One batch of uniforms: range noise (triangular: u1 + u2 - 1, sd 1/sqrt(6)), dropout,
         # intensity noise.
         uni = rng.random(4 * n, dtype=np.float32)
@@ -180,7 +228,6 @@ class LidarSim:
         p_keep /= f32(1.0) + x * x
         veg = np.flatnonzero(mat == MAT_VEGETATION)
         r[veg] += np.abs(noise[veg]) * f32(sen.vegetation_depth_m)
-        p_keep[veg] *= f32(sen.vegetation_keep)
         fac = np.flatnonzero((mat == MAT_FACADE) & valid)
         if len(fac):
             hx = o[0] + d_world[fac, 0] * t[fac]

@@ -1,4 +1,4 @@
-"""Vehicle trajectories: rounded, lane-offset paths through the road network driven at 5-12 m/s.
+"""Vehicle trajectories: rounded, lane-offset paths through the road network driven at 3-12.5 m/s.
 
 Every function here is cheap (no scan is simulated), so a simulated sequence knows all its poses
 at once.
@@ -43,16 +43,33 @@ def headings(path: np.ndarray) -> np.ndarray:
 
 
 def ego_path(corners: np.ndarray, conf: CityConfig, rng: np.random.Generator) -> np.ndarray:
-    """The path the car drives: street centre lines through `corners`, corners rounded, kept
-    `lane_offset_m` to the right with a slow lateral wander of a few decimetres."""
+    """The path the car drives: street centre lines through `corners`, every corner rounded
+    with its own radius in conf.turn_radius_m, kept `lane_offset_m` to the right with a slow
+    lateral wander and occasional swerves (see lateral_offset). Every pass over a street draws
+    its own, so revisits differ in lateral position and heading as real ones do."""
     path = resample(densify(corners))
-    sigma = conf.turn_radius_m / PATH_STEP_M * 0.8
-    path = resample(np.stack([gaussian_filter1d(path[:, k], sigma, mode="nearest") for k in (0, 1)], axis=1))
+    s = arclength(path)
+    s_corner = arclength(np.asarray(corners, dtype=np.float64))
+    r0, r1 = conf.turn_radius_m
+    tight, wide = (np.stack([gaussian_filter1d(path[:, k], r / PATH_STEP_M * 0.8, mode="nearest") for k in (0, 1)], axis=1)
+                   for r in (r0, r1))
+    w = np.interp(s, s_corner, rng.uniform(0.0, 1.0, len(s_corner)))
+    path = resample(tight * (1.0 - w)[:, None] + wide * w[:, None])
     h = headings(path)
     right = np.stack([np.sin(h), -np.cos(h)], axis=1)
-    s = arclength(path)
-    wander = _smooth_noise(rng, s, (40.0, 120.0)) * 0.25
-    return path + right * (conf.lane_offset_m + wander)[:, None]
+    return path + right * lateral_offset(arclength(path), conf, rng)[:, None]
+
+
+def lateral_offset(s: np.ndarray, conf: CityConfig, rng: np.random.Generator) -> np.ndarray:
+    """Offset right of the centre line (m) along arc length s: lane_offset_m, a slow wander of
+    about lane_wander_m, and swerves (about swerve_per_km a kilometre, swerve_m to either side,
+    ramping over 8-15 m, held 15-60 m), as when passing a parked car or changing lanes."""
+    out = conf.lane_offset_m + _smooth_noise(rng, s, (80.0, 300.0)) * conf.lane_wander_m
+    n = int(rng.poisson(conf.swerve_per_km * s[-1] / 1000.0)) if len(s) else 0
+    for a, amp, side, ramp, hold in zip(rng.uniform(0, s[-1], n), rng.uniform(*conf.swerve_m, n),
+                                        rng.choice([-1.0, 1.0], n), rng.uniform(8.0, 15.0, n), rng.uniform(15.0, 60.0, n)):
+        out += side * amp * 0.5 * (np.tanh((s - a) / ramp) - np.tanh((s - a - hold) / ramp))
+    return out
 
 
 def _smooth_noise(rng: np.random.Generator, s: np.ndarray, wavelengths: tuple[float, float], k: int = 3) -> np.ndarray:
@@ -71,8 +88,13 @@ def drive(path: np.ndarray, n_frames: int, conf: CityConfig, rng: np.random.Gene
     s = arclength(path)
     h = headings(path)
     kappa = np.abs(gaussian_filter1d(np.gradient(h, s), 2.0))
-    cruise = vmin + 1.5 + (vmax - vmin - 2.0) * (0.5 + 0.5 * _smooth_noise(rng, s, (150.0, 500.0)))
-    v = np.minimum(cruise, np.sqrt(2.5 / np.maximum(kappa, 1e-6)))
+    cruise = vmin + 3.0 + (vmax - vmin - 3.5) * (0.5 + 0.5 * _smooth_noise(rng, s, (150.0, 500.0)))
+    # Slow-downs (yielding, traffic ahead): about two a kilometre, to 3-5 m/s for 10-40 m.
+    n = int(rng.poisson(2.0 * s[-1] / 1000.0))
+    for a, ln, slow in zip(rng.uniform(0.0, s[-1], n), rng.uniform(10.0, 40.0, n), rng.uniform(vmin, vmin + 2.0, n)):
+        sel = (s >= a) & (s <= a + ln)
+        cruise[sel] = np.minimum(cruise[sel], slow)
+    v = np.minimum(cruise, np.sqrt(3.0 / np.maximum(kappa, 1e-6)))
     v = np.clip(v, vmin, vmax)
     ds = np.diff(s)
     for i in range(1, len(v)):  # acceleration limit

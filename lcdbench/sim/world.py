@@ -11,7 +11,7 @@ can check the triangle-mesh ray caster (sensor.py):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -20,14 +20,18 @@ BOX_COLS = ("cx", "cy", "yaw", "hx", "hy", "z0", "z1", "refl", "mat")
 CYL_COLS = ("cx", "cy", "r", "z0", "z1", "refl", "mat")
 
 #: Materials (how the sensor model treats returns; geometry is the same for all):
-#: solid, vegetation (porous: fewer returns, scattered in depth), facade (windows: glass bands
-#: that return little).
-MAT_SOLID, MAT_VEGETATION, MAT_FACADE = 0, 1, 2
+#: solid, vegetation (porous: a ray stops at a surface with some probability, scattered in depth,
+#: or passes on into and through the foliage), facade (windows: glass bands that return little),
+#: fence (porous like foliage, mostly passed through).
+MAT_SOLID, MAT_VEGETATION, MAT_FACADE, MAT_FENCE = 0, 1, 2, 3
+POROUS = (MAT_VEGETATION, MAT_FENCE)
 
 
 @dataclass(frozen=True)
 class World:
-    """Boxes (nb, 9), cylinders (nc, 7), the ground plane (gx, gy, c) and its reflectance raster."""
+    """Boxes (nb, 9), cylinders (nc, 7), the ground plane (gx, gy, c) and its reflectance raster;
+    slots (ns, 6) are the places of the objects that come and go (dynamics.SLOT_COLS), not
+    solids of the static world."""
 
     boxes: np.ndarray
     cylinders: np.ndarray
@@ -35,6 +39,7 @@ class World:
     refl_map: np.ndarray  # (H, W) float32 ground reflectance; row = x, column = y
     refl_origin: tuple[float, float]
     refl_res: float
+    slots: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
 
     @property
     def bounds(self) -> tuple[float, float, float, float]:
@@ -58,7 +63,7 @@ class World:
     def summary(self) -> str:
         """A one-line description for logs."""
         x0, y0, x1, y1 = self.bounds
-        return (f"{len(self.boxes)} boxes, {len(self.cylinders)} cylinders, "
+        return (f"{len(self.boxes)} boxes, {len(self.cylinders)} cylinders, {len(self.slots)} slots, "
                 f"{x1 - x0:.0f} x {y1 - y0:.0f} m")
 
 

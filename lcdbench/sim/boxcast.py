@@ -1,0 +1,119 @@
+"""Analytic ray casting of the few boxes that move (dynamics.py), per frame, without a scene.
+
+Each box only meets the rays of a small window of the beam pattern: the azimuth columns between
+its corners and the beams between its lowest and highest elevation as seen from the sensor (with
+a margin for tilt and beam jitter). The slab test runs on those (ray, box) pairs only, all boxes
+at once, and every ray keeps its nearest hit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .world import box_corners
+
+#: Margin of the ray window around a box (radians): covers body tilt and beam jitter.
+WINDOW_MARGIN_RAD = np.radians(0.6)
+
+
+def _rotate_into(v: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """v @ rot without BLAS (a BLAS call leaves worker threads spinning that starve Embree's)."""
+    return np.stack([sum(v[..., i] * rot[i, j] for i in range(v.shape[-1])) for j in range(v.shape[-1])], axis=-1)
+
+
+def ray_window(boxes: np.ndarray, pose: np.ndarray, elevations: np.ndarray, n_azimuth: int
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(ray index, box index) pairs of the rays that may meet each box, and each box's
+    horizontal distance from the sensor (0 inside its footprint). Rays are beam-major
+    (beam * n_azimuth + column); column a looks at azimuth pi - 2 pi (a + 0.5) / n_azimuth; the
+    elevations are monotonic (top to bottom)."""
+    rot, o = pose[:3, :3], pose[:3, 3]
+    corners = _rotate_into(box_corners(boxes) - o, rot)  # sensor frame, (k, 8, 3)
+    az = np.arctan2(corners[..., 1], corners[..., 0])
+    centre = _rotate_into(boxes[:, :2] - o[:2], rot[:2, :2])
+    az_c = np.arctan2(centre[:, 1], centre[:, 0])
+    rel = np.angle(np.exp(1j * (az - az_c[:, None])))
+    lo, hi = rel.min(axis=1) - WINDOW_MARGIN_RAD, rel.max(axis=1) + WINDOW_MARGIN_RAD
+    c, s = np.cos(boxes[:, 2]), np.sin(boxes[:, 2])
+    dx, dy = o[0] - boxes[:, 0], o[1] - boxes[:, 1]
+    u, v = np.abs(c * dx + s * dy) - boxes[:, 3], np.abs(-s * dx + c * dy) - boxes[:, 4]
+    dmin = np.hypot(np.maximum(u, 0.0), np.maximum(v, 0.0))
+    dmax = np.hypot(corners[..., 0], corners[..., 1]).max(axis=1)
+    ztop, zbot = corners[..., 2].max(axis=1), corners[..., 2].min(axis=1)
+    near = np.maximum(dmin, 1e-3)
+    el_hi = np.arctan2(ztop, np.where(ztop > 0, near, dmax)) + WINDOW_MARGIN_RAD
+    el_lo = np.arctan2(zbot, np.where(zbot < 0, near, dmax)) - WINDOW_MARGIN_RAD
+    # Beams run from the top (index 0) down.
+    neg = -np.asarray(elevations, np.float64)
+    b0 = np.searchsorted(neg, -el_hi, side="left")
+    b1 = np.searchsorted(neg, -el_lo, side="right")
+    full = (dmin < 0.5) | (hi - lo > np.pi)
+    scale = n_azimuth / (2 * np.pi)
+    a0 = np.floor((np.pi - (az_c + hi)) * scale - 0.5).astype(np.int64)
+    a1 = np.ceil((np.pi - (az_c + lo)) * scale - 0.5).astype(np.int64)
+    a0 = np.where(full, 0, a0)
+    ncol = np.where(full, n_azimuth, np.minimum(a1 - a0 + 1, n_azimuth))
+    nbeam = np.maximum(b1 - b0, 0)
+    counts = nbeam * ncol
+    total = int(counts.sum())
+    if total == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), dmin
+    owner = np.repeat(np.arange(len(boxes)), counts)
+    q = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
+    nc = ncol[owner]
+    beam = b0[owner] + q // nc
+    col = np.mod(a0[owner] + q % nc, n_azimuth)
+    return beam * n_azimuth + col, owner, dmin
+
+
+def cast_boxes(boxes: np.ndarray, pose: np.ndarray, dirs_world: np.ndarray, elevations: np.ndarray,
+               n_azimuth: int, t_limit: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nearest hit of every ray on the boxes: distance (n,) (inf: none), |cos| of the incidence
+    (n,) and the box's reflectance (n,), float32. dirs_world: unit ray directions (n, 3) in the
+    world frame, from the pose's origin; t_limit (n,): rays are only tested against boxes that
+    can be nearer than this (the static world's hit)."""
+    f32 = np.float32
+    n = len(dirs_world)
+    t_best = np.full(n, np.inf, f32)
+    cos_best = np.zeros(n, f32)
+    refl_best = np.zeros(n, f32)
+    if not len(boxes):
+        return t_best, cos_best, refl_best
+    r, b, dmin = ray_window(boxes, pose, elevations, n_azimuth)
+    if t_limit is not None and len(r):
+        keep = np.flatnonzero(t_limit[r] > dmin[b].astype(f32))
+        r, b = r[keep], b[keep]
+    if not len(r):
+        return t_best, cos_best, refl_best
+    o = pose[:3, 3]
+    c, s = np.cos(boxes[:, 2]), np.sin(boxes[:, 2])
+    ox, oy = o[0] - boxes[:, 0], o[1] - boxes[:, 1]
+    # Per box: origin in the box frame and its slabs, float32; per pair: the direction.
+    lox, loy = (c * ox + s * oy).astype(f32), (-s * ox + c * oy).astype(f32)
+    hx, hy = boxes[:, 3].astype(f32), boxes[:, 4].astype(f32)
+    z0, z1 = (boxes[:, 5] - o[2]).astype(f32), (boxes[:, 6] - o[2]).astype(f32)
+    cb, sb = c.astype(f32)[b], s.astype(f32)[b]
+    d = dirs_world[r]
+    dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
+    ldx = cb * dx + sb * dy
+    ldy = cb * dy - sb * dx
+    tiny = f32(1e-12)
+    tmin = np.full(len(r), -np.inf, f32)
+    tmax = np.full(len(r), np.inf, f32)
+    cos = np.zeros(len(r), f32)
+    for lo_, hi_, ld in ((-hx[b] - lox[b], hx[b] - lox[b], ldx), (-hy[b] - loy[b], hy[b] - loy[b], ldy),
+                         (z0[b], z1[b], dz)):
+        inv = f32(1.0) / np.where(np.abs(ld) < tiny, tiny, ld)
+        ta, tb = lo_ * inv, hi_ * inv
+        t1 = np.minimum(ta, tb)
+        enter = t1 > tmin
+        tmin = np.where(enter, t1, tmin)
+        cos = np.where(enter, np.abs(ld), cos)
+        np.minimum(tmax, np.maximum(ta, tb), out=tmax)
+    hit = np.flatnonzero((tmax >= tmin) & (tmin > 0))
+    r, b, tmin, cos = r[hit], b[hit], tmin[hit], cos[hit]
+    np.minimum.at(t_best, r, tmin)
+    win = tmin == t_best[r]
+    cos_best[r[win]] = cos[win]
+    refl_best[r[win]] = boxes[b[win], 7]
+    return t_best, cos_best, refl_best
