@@ -14,14 +14,23 @@ Follows the authors' MATLAB code (M2DP.m and CountVote2D.c):
 Two sign choices the original leaves to MATLAB (and which decide whether the descriptor is
 really rotation invariant) are made explicit here:
 
-- principal axes: MATLAB's `pca` makes each axis' largest coefficient positive, which depends on
-  the cloud's orientation. Here the 1st and 2nd axes point so that the third moment (skew) of the
-  points along them is >= 0, and the 3rd axis is their cross product (a proper rotation).
+- principal axes (`sign_rule`):
+  - `skew` (default): the 1st and 2nd axes point so that the third moment (skew) of the points
+    along them is >= 0, and the 3rd axis is their cross product (a proper rotation). Invariant
+    to any rotation of the cloud, but the skew of a real scan is a small difference of large
+    sums, so two scans of one place seen from opposite directions can get opposite signs.
+  - `pca`: the original's, MATLAB's `pca` convention: each axis' largest coefficient (in
+    absolute value) is positive; the 3rd axis too (the frame may be a reflection). The signs
+    then depend on the cloud's orientation in the sensor frame (not rotation invariant: a
+    heading change of about 90 degrees or more can flip an axis).
 - singular vectors: [u1; v1] and [-u1; -v1] are equally valid; A >= 0, so the sign with
   sum(u1) + sum(v1) >= 0 is taken (the all-non-negative Perron vector for a connected A).
 
 Frames with fewer than 3 finite points get the zero vector (distance 2 to any real signature,
 whose halves are unit vectors). The distance is the default squared Euclidean.
+
+Input (`input`): `scan` (default), the frame's own raw scan (every return) in the viewpoint
+frame, as the original is fed; or `points`, the occupied 0.5 m cells of the local map.
 """
 
 from __future__ import annotations
@@ -33,7 +42,7 @@ import numpy as np
 from lcdbench.threads import one_blas_thread
 from lcdbench.descriptor import Descriptor
 from lcdbench.errors import ConfigError
-from lcdbench.maps import MapBatch
+from lcdbench.maps import CLOUD_INPUTS, MapBatch
 
 #: Points projected at once (bounds the (chunk, planes) temporaries).
 _POINT_CHUNK = 2048
@@ -43,8 +52,11 @@ class M2DP(Descriptor):
     """M2DP global descriptor: (p*q + t*l)-d, 192 with the paper's 4 x 16 planes and 16 x 8 bins."""
 
     name: ClassVar[str] = "m2dp"
-    inputs: ClassVar[tuple[str, ...]] = ("points",)
+    inputs: ClassVar[tuple[str, ...]] = ("scan",)
+    rotation_invariant: ClassVar[bool] = True
     default_conf: ClassVar[dict[str, Any]] = {
+        "input": "scan",  # or "points" (local-map cells)
+        "sign_rule": "skew",  # principal-axis signs: "skew" or "pca" (the original's; module doc)
         "num_azimuths": 4,  # p
         "num_elevations": 16,  # q
         "num_angle_bins": 16,  # t
@@ -52,7 +64,13 @@ class M2DP(Descriptor):
     }
 
     def _init(self, conf: dict[str, Any]) -> None:
+        if conf["input"] not in CLOUD_INPUTS:
+            raise ConfigError(f"descriptor {self.name!r}: input must be one of {list(CLOUD_INPUTS)}, got {conf['input']!r}")
+        if conf["sign_rule"] not in SIGN_RULES:
+            raise ConfigError(f"descriptor {self.name!r}: sign_rule must be one of {list(SIGN_RULES)}, got {conf['sign_rule']!r}")
         for key, v in conf.items():
+            if key in ("input", "sign_rule"):
+                continue
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ConfigError(f"descriptor {self.name!r}: {key} must be a positive integer, got {v!r}")
         azimuths = np.linspace(-np.pi / 2, np.pi / 2, int(conf["num_azimuths"]))
@@ -74,7 +92,7 @@ class M2DP(Descriptor):
         m = len(p)
         if m < 3:
             return np.zeros((planes, t * l))
-        data = _principal_frame(p)
+        data = _principal_frame(p, self.conf["sign_rule"])
         max_rho = float(np.sqrt((data * data).sum(1).max()))
         data = data.astype(np.float32)
         axes = self._axes.astype(np.float32)
@@ -125,15 +143,28 @@ class M2DP(Descriptor):
         out = np.zeros((len(maps), self.dim), np.float32)
         with one_blas_thread():
             for k in range(len(maps)):
-                out[k] = self.signature(maps.frame_points(k))
+                out[k] = self.signature(maps.frame_cloud(k, self.inputs[0]))
         return out
 
+    @classmethod
+    def inputs_for(cls, conf: dict[str, Any]) -> tuple[str, ...]:
+        """The one input named by `input`: the raw `scan` or the map's `points`."""
+        return (str(conf.get("input", cls.default_conf["input"])),)
 
-def _principal_frame(p: np.ndarray) -> np.ndarray:
-    """The cloud centred on its mean, in its principal axes with skew-fixed signs (see module doc)."""
+
+#: The principal-axis sign rules (module doc).
+SIGN_RULES = ("skew", "pca")
+
+
+def _principal_frame(p: np.ndarray, sign_rule: str = "skew") -> np.ndarray:
+    """The cloud centred on its mean, in its principal axes with signs by `sign_rule` (module doc)."""
     c = p - p.mean(0)
     _, vec = np.linalg.eigh(c.T @ c)
     axes = vec[:, ::-1].copy()  # descending variance
+    if sign_rule == "pca":
+        big = np.abs(axes).argmax(axis=0)
+        axes *= np.where(axes[big, np.arange(3)] < 0, -1.0, 1.0)
+        return c @ axes
     for i in range(2):
         if ((c @ axes[:, i]) ** 3).sum() < 0:
             axes[:, i] = -axes[:, i]

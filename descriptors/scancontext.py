@@ -19,8 +19,12 @@ Choices where the original leaves room:
   get MAX_DISTANCE (2.0, above any real distance, which lies in [0, 1] for heights >= 0).
   The original's further alignment by sector key, which restricts the shift search, is not done:
   every shift is searched.
-- range: lcdbench's `points` input holds the local map within 30 m, so with the original's 80 m
-  only the inner 8 of 20 rings are filled; `max_range: 30.0` spreads the rings over the map.
+- input (`input`): `scan` (default), the frame's own raw scan (every return) in the viewpoint
+  frame, as the original is fed; or `points`, the occupied 0.5 m cells of the local map.
+- range: `max_range: auto` follows the input: the original's 80 m on scans, the mapper's radius
+  (30 m) on map cells, which hold nothing farther (with 80 m only the inner 8 of 20 rings
+  would be filled). A number sets it outright.
+- rotation invariant by construction (`rotation_invariant`), so a rotation search skips it.
 """
 
 from __future__ import annotations
@@ -32,9 +36,20 @@ import numpy as np
 
 from lcdbench.descriptor import Descriptor
 from lcdbench.errors import ConfigError, LcdError
-from lcdbench.maps import MapBatch
+from lcdbench.maps import CLOUD_INPUTS, MapBatch
 
 logger = logging.getLogger(__name__)
+
+#: The original's range on raw scans, metres.
+SCAN_RANGE_M = 80.0
+
+
+def auto_range(which: str) -> float:
+    """`max_range: auto`: 80 m on raw scans, the mapper's radius on local-map cells."""
+    from lcdbench.mapping import MAPPER_DEFAULTS
+
+    return SCAN_RANGE_M if which == "scan" else float(MAPPER_DEFAULTS["radius_m"])
+
 
 #: Distance given to references that ring-key pre-selection leaves out.
 MAX_DISTANCE = 2.0
@@ -46,11 +61,13 @@ class ScanContext(Descriptor):
     """Scan Context descriptor with its own shift-minimised column-cosine distance."""
 
     name: ClassVar[str] = "scancontext"
-    inputs: ClassVar[tuple[str, ...]] = ("points",)
+    inputs: ClassVar[tuple[str, ...]] = ("scan",)
+    rotation_invariant: ClassVar[bool] = True
     default_conf: ClassVar[dict[str, Any]] = {
+        "input": "scan",  # or "points" (local-map cells)
         "num_rings": 20,
         "num_sectors": 60,
-        "max_range": 80.0,  # metres, horizontal
+        "max_range": "auto",  # metres, horizontal; auto: 80 on scans, the mapper radius on map cells
         "lidar_height": 2.0,  # metres added to z (the original's LIDAR_HEIGHT)
         "ring_key_candidates": 0,  # 0 = off; k > 0: full distance only for the k ring-key nearest
     }
@@ -63,14 +80,23 @@ class ScanContext(Descriptor):
         k = conf["ring_key_candidates"]
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0:
             raise ConfigError(f"descriptor {self.name!r}: ring_key_candidates must be an integer >= 0, got {k!r}")
+        if conf["input"] not in CLOUD_INPUTS:
+            raise ConfigError(f"descriptor {self.name!r}: input must be one of {list(CLOUD_INPUTS)}, got {conf['input']!r}")
+        self.max_range = auto_range(conf["input"]) if conf["max_range"] == "auto" else conf["max_range"]
         for key in ("max_range", "lidar_height"):
             try:
-                v = float(conf[key])
+                v = float(conf[key] if key != "max_range" else self.max_range)
             except (TypeError, ValueError):
                 raise ConfigError(f"descriptor {self.name!r}: {key} must be a number, got {conf[key]!r}") from None
             if not np.isfinite(v) or (key == "max_range" and v <= 0):
                 raise ConfigError(f"descriptor {self.name!r}: bad {key} {conf[key]!r}")
+        self.max_range = float(self.max_range)
         self.shape = (int(conf["num_rings"]), int(conf["num_sectors"]))
+
+    @classmethod
+    def inputs_for(cls, conf: dict[str, Any]) -> tuple[str, ...]:
+        """The one input named by `input`: the raw `scan` or the map's `points`."""
+        return (str(conf.get("input", cls.default_conf["input"])),)
 
     # ---- features -------------------------------------------------------------------------
 
@@ -93,17 +119,19 @@ class ScanContext(Descriptor):
         x, y, z = p[keep, 0], p[keep, 1], p[keep, 2]
         frame = frame[keep]
         r = np.hypot(x, y)
-        keep = r <= float(self.conf["max_range"])
+        keep = r <= self.max_range
         x, y, z, r, frame = x[keep], y[keep], z[keep], r[keep], frame[keep]
         theta = np.mod(np.arctan2(y, x), 2 * np.pi)  # [0, 2 pi), counter-clockwise from x
-        ring = np.minimum((r * (nr / float(self.conf["max_range"]))).astype(np.int64), nr - 1)
+        ring = np.minimum((r * (nr / self.max_range)).astype(np.int64), nr - 1)
         sector = np.minimum((theta * (ns / (2 * np.pi))).astype(np.int64), ns - 1)
         height = np.maximum(z + float(self.conf["lidar_height"]), 0.0).astype(np.float32)
         np.maximum.at(out, (frame * nr + ring) * ns + sector, height)
         return out.reshape(n, nr, ns)
 
     def _describe(self, maps: MapBatch) -> np.ndarray:
-        sc = self._contexts(np.asarray(maps.points)[:, :3], np.asarray(maps.points_offsets, np.int64))
+        which = self.inputs[0]
+        cloud, offsets = (maps.points, maps.points_offsets) if which == "points" else (maps.scan, maps.scan_offsets)
+        sc = self._contexts(np.asarray(cloud)[:, :3], np.asarray(offsets, np.int64))
         return sc.reshape(len(sc), -1)
 
     # ---- distance -------------------------------------------------------------------------

@@ -24,7 +24,7 @@ from . import defaults, registry
 from .errors import ConfigError, DataError, LcdError
 from .executors import Executor
 from .locks import claim
-from .maps import INPUTS, MapSpec
+from .maps import MAP_INPUTS, MapSpec
 from .pipeline import RunConfig, default_run_dir, fingerprint, fingerprint_diff, fingerprint_fields, run, run_name
 from .protocol import Protocol
 from .result import Result
@@ -47,18 +47,22 @@ class Cell:
     command: str | None = None
     descriptor_conf: tuple[tuple[str, Any], ...] = ()
     matcher_conf: tuple[tuple[str, Any], ...] = ()
+    rotations: int = defaults.ROTATIONS
+    mapper_conf: tuple[tuple[str, Any], ...] = ()
 
     @property
     def label(self) -> str:
         """Short name for progress and errors."""
-        name = run_name(self.descriptor, self.protocol, self.matcher)
+        name = run_name(self.descriptor, self.protocol, self.matcher, self.rotations,
+                        dict(self.mapper_conf).get("frame", defaults.MAP_FRAME))
         return name + (f" [{Path(self.out_dir).name.rsplit('__', 1)[-1]}]" if self.descriptor_conf or self.matcher_conf else "")
 
     def config(self) -> RunConfig:
         """The run configuration of this cell."""
         return RunConfig(descriptor=self.descriptor, protocol=self.protocol, dataset=self.dataset,
                          sequences=self.sequences, matcher=self.matcher, frames=self.frames,
-                         descriptor_conf=dict(self.descriptor_conf), matcher_conf=dict(self.matcher_conf))
+                         descriptor_conf=dict(self.descriptor_conf), matcher_conf=dict(self.matcher_conf),
+                         rotations=self.rotations, mapper_conf=dict(self.mapper_conf))
 
 
 @dataclass(frozen=True)
@@ -70,6 +74,9 @@ class MapTask:
     frames: int | None
     spec: MapSpec
     protocols: tuple[Protocol, ...]
+    mapper_conf: tuple[tuple[str, Any], ...] = ()
+    #: per protocol (by position): the rotation counts K > 1 its cells search
+    rotations: tuple[tuple[int, ...], ...] = ()
 
     @property
     def label(self) -> str:
@@ -105,10 +112,16 @@ def grid(
     dataset: str = defaults.DATASET, matcher: str | list[str] = defaults.MATCHER,
     sequences: tuple[str, ...] = (), frames: int | None = None, command: str | None = None,
     descriptor_conf: dict[str, Any] | None = None, matcher_conf: dict[str, Any] | None = None,
+    rotations: int | list[int] = defaults.ROTATIONS, map_frames: str | list[str] = defaults.MAP_FRAME,
 ) -> list[Cell]:
-    """Every cell of the grid (descriptor x protocol x seed x matcher) with its run folder under
-    `out/<dataset>/`, named as `lcdbench run` names it. Protocols without noise (nothing for a
-    seed to change) get one seed."""
+    """Every cell of the grid (descriptor x protocol x seed x matcher x rotation count x map
+    frame) with its run folder under `out/<dataset>/`, named as `lcdbench run` names it.
+    Protocols without noise (nothing for a seed to change) get one seed; a rotation-invariant
+    descriptor searches no rotations, so its cells for every K are the K = 1 cell (listed once)."""
+    from .pipeline import effective_rotations
+
+    ks = [rotations] if isinstance(rotations, int) else list(rotations)
+    frames_of_map = [map_frames] if isinstance(map_frames, str) else list(map_frames)
     if seeds < 1:
         raise ConfigError(f"--seeds must be >= 1, got {seeds}")
     matchers = [matcher] if isinstance(matcher, str) else list(matcher)
@@ -120,9 +133,13 @@ def grid(
             pk = p.with_seed(p.seed + k)
             for m in matchers:
                 for d in descriptors:
-                    c = Cell(d, pk, dataset, m, "", sequences, frames, command, dconf, mconf)
-                    folder = default_run_dir(c.config(), out)
-                    cells.append(Cell(d, pk, dataset, m, str(folder), sequences, frames, command, dconf, mconf))
+                    for fr in frames_of_map:
+                        pconf = () if fr == defaults.MAP_FRAME else (("frame", fr),)
+                        for k in dict.fromkeys(effective_rotations(d, k) for k in ks):
+                            c = Cell(d, pk, dataset, m, "", sequences, frames, command, dconf, mconf, k, pconf)
+                            folder = default_run_dir(c.config(), out)
+                            cells.append(Cell(d, pk, dataset, m, str(folder), sequences, frames, command, dconf,
+                                              mconf, k, pconf))
     return cells
 
 
@@ -155,30 +172,42 @@ def is_finished(cell: Cell) -> bool:
 
 def map_tasks(cells: list[Cell]) -> list[MapTask]:
     """The map passes the unfinished cells need: one per (map spec, sequence)."""
-    by_key: dict[tuple, dict[str, Protocol]] = {}
+    by_key: dict[tuple, dict[str, tuple[Protocol, set[int]]]] = {}
     for c in cells:
-        spec = registry.load("descriptor", c.descriptor).map_spec
-        seqs = c.sequences or c.protocol.test_sequences
+        cls = registry.load("descriptor", c.descriptor)
+        if not set(cls.inputs_for(dict(c.descriptor_conf))) & set(MAP_INPUTS):
+            continue  # reads raw scans only: no local map
+        spec = cls.map_spec
+        seqs = c.config().resolved_sequences()
         for s in seqs:
-            by_key.setdefault((c.dataset, s, c.frames, spec), {})[f"{c.protocol.name}@{c.protocol.seed}"] = c.protocol
-    return [MapTask(d, s, f, spec, tuple(ps.values())) for (d, s, f, spec), ps in by_key.items()]
+            entry = by_key.setdefault((c.dataset, s, c.frames, spec, c.mapper_conf), {})
+            _, ks = entry.setdefault(f"{c.protocol.name}@{c.protocol.seed}", (c.protocol, set()))
+            if c.rotations > 1:
+                ks.add(c.rotations)
+    return [MapTask(d, s, f, spec, tuple(p for p, _ in ps.values()), mconf, tuple(tuple(sorted(k)) for _, k in ps.values()))
+            for (d, s, f, spec, mconf), ps in by_key.items()]
 
 
 def run_map_task(task: MapTask) -> str:
     """Compute and cache every viewpoint set of one sequence in one pass."""
     from .frames import HeadSequence, pose_xy_yaw
-    from .mapping import extract_maps
+    from .mapping.build import extract_view_maps
 
     seq = registry.create_dataset(task.dataset).open(task.sequence)
     if task.frames is not None:
         seq = HeadSequence(seq, task.frames)
     xy_yaw = pose_xy_yaw(seq.poses)
     viewpoints = {"ref": xy_yaw}
-    for p in task.protocols:
+    rotations: dict[str, set[int]] = {}
+    for j, p in enumerate(task.protocols):
+        name = f"{p.name}@{p.seed}" if p.is_noisy else "ref"
         if p.is_noisy:
-            viewpoints[f"{p.name}@{p.seed}"] = p.query_viewpoints(xy_yaw, seq.id)
+            viewpoints[name] = p.query_viewpoints(xy_yaw, seq.id)
+        if j < len(task.rotations) and task.rotations[j]:
+            rotations.setdefault(name, set()).update(task.rotations[j])
     with one_blas_thread():
-        extract_maps(seq, viewpoints, task.spec, INPUTS)
+        extract_view_maps(seq, viewpoints, task.spec, MAP_INPUTS, dict(task.mapper_conf) or None,
+                          rotations={k: sorted(v) for k, v in rotations.items()} or None)
     return task.label
 
 

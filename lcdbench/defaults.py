@@ -11,3 +11,7 @@ HELDOUT_SEQUENCE = "09"
 #: `lcdbench score`: the protocol, and the feature distance (the Descriptor default, eq. 6).
 SCORE_PROTOCOL = "revisit"
 SCORE_DISTANCE = "sqeuclidean"
+#: Test-time rotation search: query maps at this many headings (1 = no search).
+ROTATIONS = 1
+#: Map frame (mapper option `frame`): `heading` (axes turned with the viewpoint) or `world`.
+MAP_FRAME = "heading"

@@ -29,12 +29,18 @@ class Descriptor(ABC):
     `default_conf` (every parameter's one default) and optionally `map_spec`, and implement
     `_describe`. `distance` defaults to squared Euclidean (eq. 6 of the paper); a descriptor
     with its own metric overrides `_distance`.
+
+    Test-time rotation search (`--rotations K`): the query maps are described at K headings and
+    `rotation_distance` reduces the K distance matrices, by default to their minimum (a
+    descriptor may override `_rotation_distance`). A descriptor invariant to rotations about z
+    by construction sets `rotation_invariant = True` and the search is skipped for it.
     """
 
     name: ClassVar[str] = ""
     inputs: ClassVar[tuple[str, ...]] = ()
     default_conf: ClassVar[dict[str, Any]] = {}
     map_spec: ClassVar[MapSpec] = MapSpec()
+    rotation_invariant: ClassVar[bool] = False
 
     def __init__(self, conf: dict[str, Any] | None = None) -> None:
         conf = dict(conf or {})
@@ -44,11 +50,18 @@ class Descriptor(ABC):
                 f"descriptor {self.name!r}: unknown parameter(s) {sorted(unknown)}; "
                 f"known: {sorted(self.default_conf)}"
             )
+        self.conf = {**self.default_conf, **conf}
+        self.inputs = self.inputs_for(self.conf)
         bad = set(self.inputs) - set(INPUTS)
         if bad:
             raise ConfigError(f"descriptor {self.name!r} declares unknown inputs {sorted(bad)}")
-        self.conf = {**self.default_conf, **conf}
         self._init(self.conf)
+
+    @classmethod
+    def inputs_for(cls, conf: dict[str, Any]) -> tuple[str, ...]:
+        """The inputs the descriptor needs under `conf` (a descriptor whose input is a parameter
+        overrides this; the default is the class's `inputs`)."""
+        return tuple(cls.inputs)
 
     def _init(self, conf: dict[str, Any]) -> None:
         """Set up models or tables; called once with the resolved conf."""
@@ -85,6 +98,30 @@ class Descriptor(ABC):
         if d.shape != (query.shape[0], ref.shape[0]):
             raise LcdError(f"descriptor {self.name!r} distance has shape {d.shape}")
         return d
+
+    def _rotation_distance(self, query: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Minimum over the K headings (ties to the lowest k) and its arg-min."""
+        best = self.distance(query[0], ref)
+        arg = np.zeros(best.shape, np.int16)
+        for k in range(1, len(query)):
+            d = self.distance(query[k], ref)
+            better = d < best
+            np.copyto(best, d, where=better)
+            arg[better] = k
+        return best, arg
+
+    def rotation_distance(self, query: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distance (n_query, n_ref) float32 of queries described at K headings, query
+        (K, n_query, dim), to references (n_ref, dim), and the heading index k (n_query, n_ref)
+        int that gives it."""
+        if query.ndim != 3 or len(query) < 1 or ref.ndim != 2 or query.shape[2] != ref.shape[1]:
+            raise LcdError(f"rotated feature shapes do not match: {query.shape} vs {ref.shape}")
+        d, arg = _guarded(self.name, "rotation_distance", self._rotation_distance, query, ref)
+        d, arg = np.asarray(d, np.float32), np.asarray(arg)
+        want = (query.shape[1], ref.shape[0])
+        if d.shape != want or arg.shape != want or arg.dtype.kind not in "iu":
+            raise LcdError(f"descriptor {self.name!r} rotation distance has shapes {d.shape}, {arg.shape} ({arg.dtype})")
+        return d, arg
 
     def param_hash(self) -> str:
         """Digest of name, conf and map spec: what determines the features (plus weights)."""

@@ -9,7 +9,11 @@ import numpy as np
 from .errors import ConfigError
 
 #: The inputs a descriptor may ask for.
-INPUTS = ("top_view", "voxels", "points")
+INPUTS = ("top_view", "voxels", "points", "scan")
+#: The inputs cut from the local map (and cached); `scan` is read from the sequence instead.
+MAP_INPUTS = ("top_view", "voxels", "points")
+#: The point-cloud inputs: the frame's raw scan, or the local map's occupied cells.
+CLOUD_INPUTS = ("scan", "points")
 
 
 @dataclass(frozen=True)
@@ -44,20 +48,25 @@ class MapBatch:
     - voxels: (n, X, Y, Z) bool occupancy
     - points: flat (m, 3) float32 occupied-cell centres in each viewpoint's frame, with
       `points_offsets` (n + 1,) int64 so frame k owns points[offsets[k]:offsets[k + 1]]
+    - scan: flat (s, 4) float32, the frame's own raw scan (x, y, z, intensity, every return) in
+      the viewpoint's frame, with `scan_offsets` (n + 1,) int64 likewise
     """
 
     top_view: np.ndarray | None = None
     voxels: np.ndarray | None = None
     points: np.ndarray | None = None
     points_offsets: np.ndarray | None = None
+    scan: np.ndarray | None = None
+    scan_offsets: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
 
     def __len__(self) -> int:
         for a in (self.top_view, self.voxels):
             if a is not None:
                 return int(a.shape[0])
-        if self.points_offsets is not None:
-            return int(self.points_offsets.shape[0] - 1)
+        for o in (self.points_offsets, self.scan_offsets):
+            if o is not None:
+                return int(o.shape[0] - 1)
         return 0
 
     @classmethod
@@ -75,6 +84,18 @@ class MapBatch:
             raise ConfigError("this map batch holds no points")
         return self.points[self.points_offsets[k] : self.points_offsets[k + 1]]
 
+    def frame_scan(self, k: int) -> np.ndarray:
+        """Raw scan of frame k in its viewpoint frame, (s_k, 4) float32."""
+        if self.scan is None or self.scan_offsets is None:
+            raise ConfigError("this map batch holds no scan")
+        return self.scan[self.scan_offsets[k] : self.scan_offsets[k + 1]]
+
+    def frame_cloud(self, k: int, which: str) -> np.ndarray:
+        """Frame k's cloud of input `which` ('points' or 'scan')."""
+        if which not in ("points", "scan"):
+            raise ConfigError(f"not a point-cloud input: {which!r}")
+        return self.frame_points(k) if which == "points" else self.frame_scan(k)
+
     def select(self, idx: np.ndarray | slice) -> "MapBatch":
         """A sub-batch of the given frames."""
         idx = np.arange(len(self))[idx] if isinstance(idx, slice) else np.asarray(idx)
@@ -86,4 +107,22 @@ class MapBatch:
             parts = [self.frame_points(int(k)) for k in idx]
             out.points_offsets = np.concatenate([[0], np.cumsum([len(p) for p in parts])]).astype(np.int64)
             out.points = np.concatenate(parts) if parts else np.zeros((0, 3), np.float32)
+        if self.scan is not None and self.scan_offsets is not None:
+            parts = [self.frame_scan(int(k)) for k in idx]
+            out.scan_offsets = np.concatenate([[0], np.cumsum([len(p) for p in parts])]).astype(np.int64)
+            out.scan = np.concatenate(parts) if parts else np.zeros((0, 4), np.float32)
         return out
+
+    @classmethod
+    def from_scans(cls, *scans: np.ndarray) -> "MapBatch":
+        """A batch holding only the scan input, one (s_k, 4) cloud per frame (x, y, z,
+        intensity; a cloud of 3 columns gets intensity 0)."""
+        sizes = [len(c) for c in scans]
+        parts = []
+        for c in scans:
+            c = np.asarray(c, np.float32)
+            part = np.zeros((len(c), 4), np.float32)
+            part[:, : min(4, c.shape[1])] = c[:, :4]
+            parts.append(part)
+        return cls(scan=np.concatenate(parts) if parts else np.zeros((0, 4), np.float32),
+                   scan_offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64))

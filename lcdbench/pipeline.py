@@ -19,7 +19,7 @@ from . import defaults, registry
 from .descriptor import Descriptor
 from .errors import ConfigError
 from .hashing import digest
-from .frames import HeadSequence, Sequence, pose_xy_yaw
+from .frames import HeadSequence, Sequence, dropped_points, pose_xy_yaw
 from .maps import MapBatch
 from .matcher import MatchGeometry
 from .protocol import Protocol
@@ -30,6 +30,8 @@ log = logging.getLogger(__name__)
 
 #: Frames described per forward batch (bounds memory on long sequences).
 DESCRIBE_BATCH = 512
+#: Frames per batch for descriptors of raw scans (~120k points each).
+SCAN_BATCH = 32
 
 
 @dataclass
@@ -45,10 +47,12 @@ class RunConfig:
     matcher_conf: dict[str, Any] = field(default_factory=dict)
     mapper_conf: dict[str, Any] = field(default_factory=dict)
     frames: int | None = None
+    rotations: int = defaults.ROTATIONS
 
     def resolved_sequences(self) -> tuple[str, ...]:
-        """The sequences to run: the given ones, else the protocol's test sequences."""
-        return tuple(self.sequences) or tuple(self.protocol.test_sequences)
+        """The sequences to run: the given ones, else the dataset's own defaults (a folder or a
+        bag: all of its sequences), else the protocol's test sequences."""
+        return tuple(self.sequences) or _dataset_default_sequences(self.dataset) or tuple(self.protocol.test_sequences)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form."""
@@ -61,21 +65,52 @@ class RunConfig:
 def dataset_tag(spec: str) -> str:
     """A folder-safe tag of a dataset spec: `sim`, `kitti-dataset`, ..."""
     name, _, arg = spec.partition(":")
-    tail = Path(arg).name if arg else ""
+    path, sep, opts = arg.partition(",")  # folder:PATH,KEY=VALUE...: the options name the tag too
+    tail = Path(path).name + (f"-{opts}" if sep else "") if arg else ""
     return re.sub(r"[^A-Za-z0-9._-]+", "-", f"{name}-{tail}" if tail else name)
 
 
-def run_name(descriptor: str, protocol: Protocol, matcher: str = defaults.MATCHER) -> str:
-    """The run folder name; it encodes what varies across a grid (hloc-style)."""
-    return f"{descriptor}__{protocol.name}__{matcher}__seed{protocol.seed}"
+def run_name(descriptor: str, protocol: Protocol, matcher: str = defaults.MATCHER,
+             rotations: int = defaults.ROTATIONS, frame: str = defaults.MAP_FRAME) -> str:
+    """The run folder name; it encodes what varies across a grid (hloc-style): `__rot<K>` for a
+    rotation search (K > 1), `__<frame>` for a map frame other than the default."""
+    name = f"{descriptor}__{protocol.name}__{matcher}__seed{protocol.seed}"
+    if rotations != defaults.ROTATIONS:
+        name += f"__rot{rotations}"
+    if frame != defaults.MAP_FRAME:
+        name += f"__{frame}"
+    return name
+
+
+def check_rotations(rotations: Any) -> int:
+    """K of a rotation search, checked (an integer >= 1)."""
+    if isinstance(rotations, bool) or not isinstance(rotations, (int, np.integer)) or rotations < 1:
+        raise ConfigError(f"rotations must be an integer >= 1, got {rotations!r}")
+    return int(rotations)
+
+
+def effective_rotations(descriptor: str | type[Descriptor] | Descriptor, rotations: int) -> int:
+    """The K a run of this descriptor searches: 1 for a rotation-invariant one."""
+    cls = registry.load("descriptor", descriptor) if isinstance(descriptor, str) else descriptor
+    return 1 if getattr(cls, "rotation_invariant", False) else check_rotations(rotations)
+
+
+def map_frame_of(config: RunConfig) -> str:
+    """The resolved map frame of a run (mapper option `frame`)."""
+    from .mapping.build import map_frame
+
+    return map_frame(config.mapper_conf)
 
 
 def default_run_dir(config: RunConfig, root: str | Path = defaults.RESULTS_DIR) -> Path:
-    """results/<dataset>/<descriptor>__<protocol>__<matcher>__seed<k>[__<conf digest>]: runs with
-    non-default parameters get their own folder, named by a digest of those parameters."""
-    name = run_name(config.descriptor, config.protocol, config.matcher)
+    """results/<dataset>/<descriptor>__<protocol>__<matcher>__seed<k>[__rot<K>][__world][__<conf
+    digest>]: runs with non-default parameters get their own folder, named by a digest of those
+    parameters (the map frame and the effective rotation count are named in full instead)."""
+    name = run_name(config.descriptor, config.protocol, config.matcher,
+                    effective_rotations(config.descriptor, config.rotations), map_frame_of(config))
+    mapper = {k: v for k, v in config.mapper_conf.items() if k != "frame"}
     overrides = {k: v for k, v in (("descriptor", config.descriptor_conf), ("matcher", config.matcher_conf),
-                                   ("mapper", config.mapper_conf), ("frames", config.frames)) if v}
+                                   ("mapper", mapper), ("frames", config.frames)) if v}
     if overrides or config.sequences:
         name += "__" + digest({**overrides, "sequences": list(config.sequences)}, 8)
     return Path(root) / dataset_tag(config.dataset) / name
@@ -90,8 +125,14 @@ def fingerprint_fields(config: RunConfig, descriptor: Descriptor | None = None, 
 
     descriptor = descriptor or registry.create("descriptor", config.descriptor, config.descriptor_conf)
     matcher = matcher or registry.create("matcher", config.matcher, config.matcher_conf)
+    cfg = config.to_dict()
+    # the K actually searched (1 for a rotation-invariant descriptor); keys added later enter
+    # only when not at their default, so earlier runs keep their fingerprint
+    cfg["rotations"] = effective_rotations(descriptor, config.rotations)
+    if cfg["rotations"] == defaults.ROTATIONS:
+        del cfg["rotations"]
     return {
-        "config": config.to_dict(),
+        "config": cfg,
         "descriptor": descriptor.param_hash(),
         "matcher": matcher.param_hash(),
         "sequence_identities": {s: _sequence_identity(config.dataset, s) for s in config.resolved_sequences()},
@@ -114,6 +155,23 @@ def fingerprint_diff(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
             f"config.{k}" for k in sorted(set(ca) | set(cb)) if ca.get(k) != cb.get(k)
         ]
     return diff
+
+
+@functools.lru_cache(maxsize=None)
+def _dataset_default_sequences(spec: str) -> tuple[str, ...]:
+    own = getattr(registry.create_dataset(spec), "default_sequences", None)
+    return tuple(own() or ()) if own is not None else ()
+
+
+def _dataset_notes(seq: Sequence) -> dict[str, Any]:
+    """What the reader records about a sequence (e.g. where its poses came from), following
+    wrappers (`.base`) down to the reader."""
+    while seq is not None:
+        notes = getattr(seq, "notes", None)
+        if isinstance(notes, dict):
+            return dict(notes)
+        seq = getattr(seq, "base", None)
+    return {}
 
 
 @functools.lru_cache(maxsize=None)
@@ -142,11 +200,15 @@ class _SequenceOutcome:
     maps_from_cache: bool
     matcher_resolved: dict[str, Any] = field(default_factory=dict)
     dropped_points: int = 0
+    cut_s: float = 0.0
+    query_describe_s: float = 0.0
 
 
 @dataclass
 class SequenceDistances:
-    """One sequence of a run up to the distance matrix: what every matcher needs."""
+    """One sequence of a run up to the distance matrix: what every matcher needs.
+    With a rotation search, `rotation_argmin` (n_query, n_ref) holds the heading index k that
+    gave each distance."""
 
     seq_id: str
     n_frames: int
@@ -163,41 +225,105 @@ class SequenceDistances:
     distance_s: float
     maps_from_cache: bool
     dropped_points: int = 0
+    rotations: int = 1
+    rotation_argmin: np.ndarray | None = None
+    cut_s: float = 0.0
+    query_describe_s: float = 0.0
+
+
+def _describe_sets(seq: Sequence, descriptor: Descriptor, viewpoints: dict[str, np.ndarray], sets: dict[str, Any],
+                   mapper_conf: dict[str, Any] | None) -> tuple[dict[str, np.ndarray], dict[str, float], float]:
+    """Features of every named set (map sets from `sets`, viewpoints for the `scan` input), each
+    scan read once for all sets; also the describe seconds per set and the seconds spent turning
+    scans into viewpoint frames."""
+    from .mapping.build import mapper_conf_for, scan_batch
+
+    n = len(seq)
+    spec = descriptor.map_spec
+    res = mapper_conf_for(spec, mapper_conf)["resolution_m"]
+    needs_scan = "scan" in descriptor.inputs
+    step = SCAN_BATCH if needs_scan else DESCRIBE_BATCH
+    parts: dict[str, list[np.ndarray]] = {name: [] for name in viewpoints}
+    spent = dict.fromkeys(viewpoints, 0.0)
+    scan_cost = 0.0
+    for a in range(0, n, step):
+        b = min(n, a + step)
+        scans = {}
+        if needs_scan:
+            scans, cost = scan_batch(seq, range(a, b), viewpoints, mapper_conf)
+            scan_cost += cost
+        for name in viewpoints:
+            batch = sets[name].batch(descriptor.inputs, spec, res, slice(a, b)) if name in sets else MapBatch()
+            if needs_scan:
+                batch.scan, batch.scan_offsets = scans[name].scan, scans[name].scan_offsets
+            t0 = time.perf_counter()
+            parts[name].append(descriptor.describe(batch))
+            spent[name] += time.perf_counter() - t0
+    feats = {name: np.concatenate(p) if p else np.zeros((0, 0), np.float32) for name, p in parts.items()}
+    return feats, spent, scan_cost
 
 
 def sequence_distances(
-    seq: Sequence, protocol: Protocol, descriptor: Descriptor, mapper_conf: dict[str, Any] | None = None
+    seq: Sequence, protocol: Protocol, descriptor: Descriptor, mapper_conf: dict[str, Any] | None = None,
+    rotations: int = defaults.ROTATIONS,
 ) -> SequenceDistances:
-    """Maps (cached), features and the query x reference distance matrix of one sequence."""
-    from .mapping import extract_maps
+    """Maps (cached), features and the query x reference distance matrix of one sequence.
 
+    With rotations = K > 1 (and a descriptor that is not rotation invariant) the queries are
+    described at their K headings (+ 2 pi k / K, cut in the mapping pass) and the distance is
+    Descriptor.rotation_distance over them (by default the minimum)."""
+    from .frames import TimedSequence
+    from .mapping.build import extract_view_maps, rotated_viewpoints, rotation_fraction, rotation_key
+    from .maps import MAP_INPUTS
+
+    K = effective_rotations(descriptor, rotations)
     xy_yaw = pose_xy_yaw(seq.poses)
     viewpoints = {"ref": xy_yaw}
     if protocol.is_noisy:
         viewpoints["query"] = protocol.query_viewpoints(xy_yaw, seq.id)
-    with one_blas_thread():
-        maps = extract_maps(seq, viewpoints, descriptor.map_spec, descriptor.inputs, mapper_conf or None)
-    from_cache = all(bool(m.extra.get("from_cache", False)) for m in maps.values())
+    qname = "query" if "query" in viewpoints else "ref"
+    qkeys = [rotation_key(qname, k, K) for k in range(K)]
+    all_vps = dict(viewpoints)
+    for k in range(1, K):
+        all_vps[qkeys[k]] = rotated_viewpoints(viewpoints[qname], rotation_fraction(k, K))
+    map_inputs = tuple(i for i in descriptor.inputs if i in MAP_INPUTS)
+    sets: dict[str, Any] = {}
+    if map_inputs:
+        with one_blas_thread():
+            sets = extract_view_maps(seq, viewpoints, descriptor.map_spec, map_inputs, mapper_conf or None,
+                                     rotations={qname: K} if K > 1 else None)
     # The pass that built the maps recorded its cost (scan reading apart), also for cached maps.
-    mapping_s = max(float(m.extra.get("mapping_s", np.nan)) for m in maps.values())
-    scan_s = max(float(m.extra.get("scan_s", np.nan)) for m in maps.values())
-    sets_in_pass = max(int(m.extra.get("sets_in_pass", 0)) for m in maps.values())
-    dropped = max(int(m.extra.get("dropped_points", 0) or 0) for m in maps.values())
+    def most(key: str, default: float = 0.0) -> float:
+        return max([float(m.timing.get(key, np.nan)) for m in sets.values()] or [default])
+
+    from_cache = all(m.from_cache for m in sets.values())
+    mapping_s, scan_s, cut_s = most("mapping_s"), most("scan_s"), most("cut_s", np.nan)
+    sets_in_pass = int(most("sets_in_pass", 0))
+    dropped = int(max([int(m.timing.get("dropped_points", 0) or 0) for m in sets.values()] or [0]))
+
+    timed = TimedSequence(seq)
+    feats, spent, scan_cost = _describe_sets(timed, descriptor, all_vps, sets, mapper_conf or None)
+    if "scan" in descriptor.inputs:
+        scan_s += timed.read_s
+        mapping_s += scan_cost
+        dropped = max(dropped, dropped_points(seq))
+    describe_s = sum(spent.values())
+    query_describe_s = sum(spent[k] for k in qkeys)
+    n_described = sum(len(f) for f in feats.values())
 
     t0 = time.perf_counter()
-    f_ref = describe_all(descriptor, maps["ref"])
-    f_query = describe_all(descriptor, maps["query"]) if "query" in maps else f_ref
-    describe_s = time.perf_counter() - t0
-    n_described = len(maps["ref"]) + (len(maps["query"]) if "query" in maps else 0)
-
-    t0 = time.perf_counter()
-    dist = descriptor.distance(f_query, f_ref)
+    argmin = None
+    if K == 1:
+        dist = descriptor.distance(feats[qname], feats["ref"])
+    else:
+        dist, argmin = descriptor.rotation_distance(np.stack([feats[k] for k in qkeys]), feats["ref"])
     distance_s = time.perf_counter() - t0
     query_vp = viewpoints.get("query", xy_yaw)
     geometry = MatchGeometry(xy_yaw[:, :2], query_vp[:, :2], protocol.d_thresh_m)
     return SequenceDistances(
         seq.id, len(seq), xy_yaw, query_vp, dist, protocol.candidates(len(seq)), geometry,
         scan_s, sets_in_pass, mapping_s, describe_s, n_described, distance_s, from_cache, dropped,
+        K, argmin, cut_s, query_describe_s,
     )
 
 
@@ -236,18 +362,31 @@ def match_sequence(sd: SequenceDistances, protocol: Protocol, matcher: Any) -> t
         "query_viewpoint": sd.query_viewpoint,
         "true_xy_yaw": sd.xy_yaw,
     }
+    if sd.rotation_argmin is not None:
+        arrays["rotation_argmin"] = _matched_rotation(sd, matches.pred_ref)
     return arrays, matching_s
+
+
+def _matched_rotation(sd: SequenceDistances, pred_ref: np.ndarray) -> np.ndarray:
+    """Per query, the heading index k of the rotation search at the matched reference (at the
+    nearest reference when the matcher matched none; -1 when there is no reference)."""
+    n = sd.n_frames
+    if sd.rotation_argmin is None or sd.dist.size == 0:
+        return np.full(n, -1, np.int64)
+    ref = np.where(pred_ref >= 0, pred_ref, np.argmin(sd.dist, axis=1))
+    return sd.rotation_argmin[np.arange(n), ref].astype(np.int64)
 
 
 def _run_sequence(
     seq: Sequence, config: RunConfig, descriptor: Descriptor, matcher: Any
 ) -> _SequenceOutcome:
-    sd = sequence_distances(seq, config.protocol, descriptor, config.mapper_conf)
+    sd = sequence_distances(seq, config.protocol, descriptor, config.mapper_conf, config.rotations)
     arrays, matching_s = match_sequence(sd, config.protocol, matcher)
     metrics = _metrics(f"sequence {sd.seq_id}", config.protocol, arrays)
     return _SequenceOutcome(
         arrays, metrics, sd.n_frames, sd.scan_s, sd.sets_in_pass, sd.mapping_s, sd.describe_s, sd.n_described,
-        sd.distance_s + matching_s, sd.maps_from_cache, matcher.resolved(), sd.dropped_points,
+        sd.distance_s + matching_s, sd.maps_from_cache, matcher.resolved(), sd.dropped_points, sd.cut_s,
+        sd.query_describe_s,
     )
 
 
@@ -262,18 +401,23 @@ def run(config: RunConfig, out_dir: str | Path | None = None, command: str | Non
     sequences = config.resolved_sequences()
     if config.frames is not None and config.frames < 2:
         raise ConfigError(f"--frames must be >= 2, got {config.frames}")
+    rotations = effective_rotations(descriptor, config.rotations)
+    frame = map_frame_of(config)
     available = dataset.sequences()
     for s in sequences:
         if s not in available:
             raise ConfigError(f"dataset {config.dataset!r} has no sequence {s!r}; available: {', '.join(available)}")
 
     outcomes: dict[str, _SequenceOutcome] = {}
+    notes: dict[str, dict[str, Any]] = {}
     for s in progress(sequences, desc=f"{config.descriptor} {config.protocol.name}", unit="seq"):
         seq = dataset.open(s)
         if config.frames is not None:
             seq = HeadSequence(seq, config.frames)
         log.info("sequence %s: %d frames", s, len(seq))
         outcomes[s] = _run_sequence(seq, config, descriptor, matcher)
+        if _dataset_notes(seq):
+            notes[s] = _dataset_notes(seq)
 
     arrays = {k: np.concatenate([o.arrays[k] for o in outcomes.values()]) for k in next(iter(outcomes.values())).arrays}
     metrics = _metrics("all sequences", config.protocol, arrays)
@@ -286,6 +430,11 @@ def run(config: RunConfig, out_dir: str | Path | None = None, command: str | Non
         "matching_ms_total": 1e3 * sum(o.matching_s for o in outcomes.values()),
         "maps_from_cache": all(o.maps_from_cache for o in outcomes.values()),
         "viewpoint_sets_per_mapping_pass": max(o.sets_in_pass for o in outcomes.values()),
+        # cutting every viewpoint set's maps from the local map (part of mapping), and describing
+        # the query sets (all K headings of a rotation search), per query frame
+        "cut_ms_per_frame": 1e3 * sum(o.cut_s for o in outcomes.values()) / n_frames,
+        "query_describe_ms_per_frame": 1e3 * sum(o.query_describe_s for o in outcomes.values()) / n_frames,
+        "rotations": rotations,
     }
     info = Result.make_info(
         descriptor=config.descriptor,
@@ -303,6 +452,10 @@ def run(config: RunConfig, out_dir: str | Path | None = None, command: str | Non
         descriptor_conf=descriptor.conf,
         matcher_conf=matcher.conf,
         matcher_resolved={s: o.matcher_resolved for s, o in outcomes.items() if o.matcher_resolved},
+        rotations=rotations,
+        rotations_requested=config.rotations,
+        map_frame=frame,
+        **({"dataset_notes": notes} if notes else {}),
     )
     fields = fingerprint_fields(config, descriptor, matcher)
     info["fingerprint"] = fingerprint(fields)

@@ -17,7 +17,12 @@ from lcdbench.maps import MapBatch
 from worlds import street_cloud
 
 
-batch = MapBatch.from_clouds
+def batch(*clouds: np.ndarray) -> MapBatch:
+    """The clouds as both cloud inputs: map cells (`points`) and raw scans (`scan`, the default)."""
+    out = MapBatch.from_clouds(*clouds)
+    scans = MapBatch.from_scans(*clouds)
+    out.scan, out.scan_offsets = scans.scan, scans.scan_offsets
+    return out
 
 
 scene = street_cloud
@@ -53,7 +58,8 @@ def random_rotation(seed: int) -> np.ndarray:
 
 def test_registered_and_shape() -> None:
     m = registry.create("descriptor", "m2dp")
-    assert isinstance(m, M2DP) and m.inputs == ("points",)
+    assert isinstance(m, M2DP) and m.inputs == ("scan",) and m.rotation_invariant
+    assert M2DP({"input": "points"}).inputs == ("points",)
     f = m.describe(batch(scene(0), scene(1)))
     assert f.shape == (2, 192) and f.dtype == np.float32
     # [u1; v1]: two unit vectors, sign fixed so the (non-negative) Perron vectors come out >= 0
@@ -119,7 +125,8 @@ def test_other_sizes() -> None:
     assert m.describe(batch(scene(5))).shape == (1, 2 * 3 + 4 * 5)
 
 
-@pytest.mark.parametrize("conf", [{"num_azimuths": 0}, {"num_radius_bins": 2.0}, {"num_angle_bins": True}, {"bins": 3}])
+@pytest.mark.parametrize("conf", [{"num_azimuths": 0}, {"num_radius_bins": 2.0}, {"num_angle_bins": True}, {"bins": 3},
+                                  {"input": "voxels"}, {"sign_rule": "max"}])
 def test_bad_conf(conf: dict) -> None:
     with pytest.raises(ConfigError):
         M2DP(conf)

@@ -17,7 +17,12 @@ from lcdbench.maps import MapBatch
 from worlds import street_cloud
 
 
-batch = MapBatch.from_clouds
+def batch(*clouds: np.ndarray) -> MapBatch:
+    """The clouds as both cloud inputs: map cells (`points`) and raw scans (`scan`, the default)."""
+    out = MapBatch.from_clouds(*clouds)
+    scans = MapBatch.from_scans(*clouds)
+    out.scan, out.scan_offsets = scans.scan, scans.scan_offsets
+    return out
 
 
 scene = street_cloud
@@ -49,7 +54,8 @@ def original_distance(a: np.ndarray, b: np.ndarray) -> tuple[float, int]:
 
 def test_registered_and_shapes() -> None:
     sc = registry.create("descriptor", "scancontext")
-    assert isinstance(sc, ScanContext) and sc.inputs == ("points",)
+    assert isinstance(sc, ScanContext) and sc.inputs == ("scan",) and sc.rotation_invariant
+    assert ScanContext({"input": "points"}).inputs == ("points",)
     f = sc.describe(batch(scene(0), scene(1)))
     assert f.shape == (2, 1200) and f.dtype == np.float32
     assert (f >= 0).all() and (f > 0).any()
@@ -167,7 +173,7 @@ def test_empty_and_nan_frames() -> None:
 @pytest.mark.parametrize(
     "conf",
     [{"num_rings": 0}, {"num_sectors": 2.5}, {"max_range": -1.0}, {"max_range": "far"},
-     {"ring_key_candidates": -1}, {"ring_key_candidates": True}, {"rings": 20}],
+     {"ring_key_candidates": -1}, {"ring_key_candidates": True}, {"rings": 20}, {"input": "top_view"}],
 )
 def test_bad_conf(conf: dict) -> None:
     with pytest.raises(ConfigError):
@@ -179,9 +185,23 @@ def test_wrong_feature_size() -> None:
         ScanContext().distance(np.zeros((2, 1000), np.float32), np.zeros((3, 1000), np.float32))
 
 
-def test_needs_points() -> None:
-    with pytest.raises(ConfigError, match="points"):
+def test_needs_its_input() -> None:
+    with pytest.raises(ConfigError, match="scan"):
         ScanContext().describe(MapBatch(top_view=np.zeros((1, 64, 64), np.uint8)))
+    with pytest.raises(ConfigError, match="points"):
+        ScanContext({"input": "points"}).describe(MapBatch.from_scans(np.zeros((3, 4), np.float32)))
+
+
+def test_range_follows_the_input() -> None:
+    """80 m (the original's) on raw scans, the mapper radius (30 m) on map cells; a number wins."""
+    assert ScanContext().max_range == 80.0
+    assert ScanContext({"input": "points"}).max_range == 30.0
+    assert ScanContext({"input": "points", "max_range": 50}).max_range == 50.0
+    # a point 40 m ahead: ring 10 of 20 on scans, beyond the range on map cells
+    p = np.array([[40.0, 0.0, 1.0]], np.float32)
+    on_scan = ScanContext().context(p)
+    assert on_scan[10].max() > 0
+    assert not ScanContext({"input": "points"}).describe(batch(p)).any()
 
 
 def _kitti_scans(root: Path, frames: tuple[int, ...]) -> list[np.ndarray]:

@@ -30,12 +30,18 @@ from ._common import dataset_option
 @click.option("--matcher-set", "msets", multiple=True, metavar="KEY=VALUE", help="Matcher parameter for every cell (repeatable).")
 @click.option("--sequence", "-s", "sequences", multiple=True, help="Sequence id (repeatable); default: each protocol's test sequences.")
 @click.option("--frames", "-n", type=int, default=None, help="Use only the first N frames of each sequence (quick grids).")
+@click.option("--rotations", "-k", default=str(defaults.ROTATIONS), show_default=True,
+              help="Test-time rotation search, comma-separated K values (e.g. 1,48): every cell runs at each K "
+                   "(rotation-invariant descriptors once, at K = 1).")
+@click.option("--map-frame", "map_frames", default=defaults.MAP_FRAME, show_default=True,
+              help="Map frame(s), comma-separated: heading, world.")
 @click.option("--out", "-o", type=click.Path(file_okay=False), default=defaults.RESULTS_DIR, show_default=True, help="Results folder.")
 @click.option("--replace-stale", is_flag=True,
               help="Rerun stale cells (other frames, weights, simulator, ...) in place instead of into a folder of their own.")
 def command(descriptors: str, protocols: str, dataset: str, seeds: int, jobs: int, executor: str | None,
             scheduler: str | None, matcher: str, dsets: tuple[str, ...], msets: tuple[str, ...],
-            sequences: tuple[str, ...], frames: int | None, out: str, replace_stale: bool) -> None:
+            sequences: tuple[str, ...], frames: int | None, rotations: str, map_frames: str, out: str,
+            replace_stale: bool) -> None:
     """Run the descriptor x protocol x seed grid, one run folder per cell.
 
     Killing it and running the same command again computes only the unfinished cells. Maps are
@@ -59,7 +65,8 @@ def command(descriptors: str, protocols: str, dataset: str, seeds: int, jobs: in
     matchers = [m.strip() for m in matcher.split(",") if m.strip()]
     cells = grid(expand_descriptors(descriptors), expand_protocols(protocols), seeds, out,
                  dataset=dataset, matcher=matchers, sequences=tuple(sequences), frames=frames, command=INVOCATION,
-                 descriptor_conf=parse_settings(dsets, "--set"), matcher_conf=parse_settings(msets, "--matcher-set"))
+                 descriptor_conf=parse_settings(dsets, "--set"), matcher_conf=parse_settings(msets, "--matcher-set"),
+                 rotations=_int_list(rotations, "--rotations"), map_frames=_frame_list(map_frames))
     if executor == "dask":
         from ..executors_dask import DaskExecutor
 
@@ -78,3 +85,25 @@ def command(descriptors: str, protocols: str, dataset: str, seeds: int, jobs: in
             click.echo(f"failed {label}: {why}", err=True)
         raise LcdError(f"{len(outcome.failed)} cell(s) failed (listed above and in {os.path.join(out, 'bench_failures.json')}; "
                        "rerun to retry them)")
+
+
+def _int_list(text: str, option: str) -> list[int]:
+    """Comma-separated integers >= 1, e.g. `1,48`."""
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise LcdError(f"{option}: expected comma-separated integers, got {text!r}") from None
+    if not values or min(values) < 1:
+        raise LcdError(f"{option}: every value must be an integer >= 1, got {text!r}")
+    return list(dict.fromkeys(values))
+
+
+def _frame_list(text: str) -> list[str]:
+    """Comma-separated map frames."""
+    from ..mapping.build import MAP_FRAMES
+
+    values = [v.strip() for v in text.split(",") if v.strip()]
+    bad = [v for v in values if v not in MAP_FRAMES]
+    if bad or not values:
+        raise LcdError(f"--map-frame: expected some of {', '.join(MAP_FRAMES)}, got {text!r}")
+    return list(dict.fromkeys(values))

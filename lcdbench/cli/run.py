@@ -18,11 +18,16 @@ from ._common import dataset_option, parse_settings
 @click.option("--frames", "-n", type=int, default=None, help="Use only the first N frames of each sequence (quick runs).")
 @click.option("--set", "dsets", multiple=True, metavar="KEY=VALUE", help="Descriptor parameter (repeatable), e.g. --set max_range=30.")
 @click.option("--matcher-set", "msets", multiple=True, metavar="KEY=VALUE", help="Matcher parameter (repeatable), e.g. --matcher-set ds=20.")
+@click.option("--rotations", "-k", type=click.IntRange(min=1), default=defaults.ROTATIONS, show_default=True,
+              help="Test-time rotation search: query maps at K headings (+ 2 pi k / K), distance = the minimum over "
+                   "them; skipped for rotation-invariant descriptors (scancontext, m2dp).")
+@click.option("--map-frame", type=click.Choice(["heading", "world"]), default=defaults.MAP_FRAME, show_default=True,
+              help="Map frame: axes turned with the viewpoint's heading, or the world's axes centred on the viewpoint.")
 @click.option("--out", "-o", type=click.Path(file_okay=False), default=None,
               help=f"Run folder (default: {defaults.RESULTS_DIR}/<dataset>/<descriptor>__<protocol>__<matcher>__seed<k>).")
 def command(descriptor: str, protocol: str, dataset: str, sequences: tuple[str, ...], matcher: str,
             seed: int | None, frames: int | None, dsets: tuple[str, ...], msets: tuple[str, ...],
-            out: str | None) -> None:
+            rotations: int, map_frame: str, out: str | None) -> None:
     """Run DESCRIPTOR under PROTOCOL: local maps, features, matching and metrics.
 
     Writes result.json (metrics, timings, config, machine) and arrays.npz (per-query
@@ -37,7 +42,8 @@ def command(descriptor: str, protocol: str, dataset: str, sequences: tuple[str, 
         proto = proto.with_seed(seed)
     config = RunConfig(descriptor=descriptor, protocol=proto, dataset=dataset, sequences=tuple(sequences),
                        matcher=matcher, frames=frames, descriptor_conf=parse_settings(dsets, "--set"),
-                       matcher_conf=parse_settings(msets, "--matcher-set"))
+                       matcher_conf=parse_settings(msets, "--matcher-set"), rotations=rotations,
+                       mapper_conf={} if map_frame == defaults.MAP_FRAME else {"frame": map_frame})
     from . import INVOCATION
 
     result = run(config, out, command=INVOCATION)

@@ -1,11 +1,13 @@
 """The map cache: one compact .npz per (sequence, mapper conf, MapSpec, viewpoint set).
 
-An entry holds every input (top views as uint8, voxels bit-packed with np.packbits, points as
+An entry holds every map input (top views as uint8, voxels bit-packed with np.packbits, points as
 int8 cell keys relative to each frame's sensor cell, stored by column), so a later descriptor that needs another
 input still hits it. Points are always rebuilt from the stored integer keys by the same function,
 so a cold and a warm run return identical arrays. Entries are written atomically (temporary file
 and rename: concurrent runs never see half a file); a corrupt or partial entry (unreadable zip,
 missing keys, wrong shapes or dtypes, checksum or key mismatch) is logged and rebuilt.
+The extra headings of a rotation search are entries of their own without cells (`cell_rel`
+empty): their points come from the cells of the base set, turned to their heading.
 """
 
 from __future__ import annotations
@@ -43,15 +45,23 @@ def maps_dir() -> Path:
     return cache_dir() / "maps"
 
 
-def entry_meta(sequence_identity: str, conf: dict[str, Any], spec: MapSpec, viewpoints: np.ndarray) -> dict[str, Any]:
-    """Everything that determines one viewpoint set's maps, as plain data."""
-    return {
+def entry_meta(sequence_identity: str, conf: dict[str, Any], spec: MapSpec, viewpoints: np.ndarray,
+               frame: str = "heading", cells: bool = True) -> dict[str, Any]:
+    """Everything that determines one viewpoint set's maps, as plain data. The map frame and
+    a cell-less entry (the extra headings of a rotation search, which share the cells of their
+    base set) enter only when not the default, so default entries keep their keys."""
+    meta = {
         "maps_version": MAPS_VERSION,
         "sequence": sequence_identity,
         "mapper": {k: list(v) if isinstance(v, tuple) else v for k, v in sorted(conf.items())},
         "spec": {k: list(v) if isinstance(v, tuple) else v for k, v in spec.to_dict().items()},
         "viewpoints": hash_arrays(np.asarray(viewpoints, np.float64)),
     }
+    if frame != "heading":
+        meta["frame"] = frame
+    if not cells:
+        meta["cells"] = False
+    return meta
 
 
 def entry_key(meta: dict[str, Any]) -> str:
