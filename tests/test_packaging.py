@@ -35,6 +35,8 @@ def test_protocols_are_package_data(wheel: zipfile.ZipFile) -> None:
     names = set(wheel.namelist())
     for p in ("T1_R1", "T10_R1.5", "T0_R0", "revisit"):
         assert f"lcdbench/protocols/{p}.toml" in names
+    for f in ("sweep-heading", "sweep-translation", "revisit-grid"):
+        assert f"lcdbench/protocols/families/{f}.toml" in names
     assert "lcdbench/descriptors/__init__.py" in names
 
 

@@ -25,7 +25,7 @@ log = logging.getLogger(__name__)
 METRIC_COLUMNS = (
     "recall_paper", "recall_strict", "roc_auc", "max_f1", "average_precision",
     "descriptor_ms_per_frame", "mapping_ms_per_frame", "matching_ms_total",
-    "top1_correct", "matching_ms_per_frame",
+    "top1_correct", "matching_ms_per_frame", "cut_ms_per_frame", "query_describe_ms_per_frame",
 )
 
 
@@ -71,9 +71,10 @@ DEFAULT_MAP_FRAME = "heading"
 
 
 def rotations(info: dict) -> int:
-    """K of a run's rotation search: `config.rotations`, else top-level `rotations`, else 1
-    (runs from before the option)."""
-    k = (info.get("config") or {}).get("rotations", info.get("rotations", 1))
+    """K of a run's rotation search: the K searched (top-level `rotations`; 1 for a rotation-
+    invariant descriptor whatever was asked), else `config.rotations`, else 1 (runs from before
+    the option)."""
+    k = info.get("rotations", (info.get("config") or {}).get("rotations", 1))
     return int(k) if k is not None else 1
 
 
@@ -173,6 +174,8 @@ def long_table(runs: list[Result]):
             "rotations": rotations(r.info), "map_frame": map_frame(r.info),
             "top1_correct": _f(m.get("n_correct")) / n_true if n_true else np.nan,
             "matching_ms_per_frame": _f(t.get("matching_ms_total")) / n_frames,
+            "cut_ms_per_frame": _f(t.get("cut_ms_per_frame")),
+            "query_describe_ms_per_frame": _f(t.get("query_describe_ms_per_frame")),
             "recall_paper": _f(rec.get("paper")), "recall_strict": _f(rec.get("strict")),
             "roc_auc": _f(m.get("roc_auc")), "max_f1": _f(m.get("max_f1")),
             "average_precision": _f(m.get("average_precision")),

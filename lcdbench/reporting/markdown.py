@@ -125,6 +125,8 @@ def render(runs: list[Result], agg, figures: list[tuple[str, str]], notes: str |
     out += sections.variant_sections(agg, lay, ours, seeds_note)
     out += sections.revisit_section(agg, lay, protocols, ours, seeds_note)
     out += sections.robustness_section(agg, lay, sweep_figs or {}, ours, seeds_note)
+    if long is not None and lay.sweeps:
+        out += sections.cost_section(long, lay, "###")
     out += sections.ceiling_section(agg, protocols, ours)
     timed = lay.main_protos + lay.revisit_protos
     out += section("Feature inference time, ms per frame (Table III)", "descriptor_ms_per_frame", 1, 2,
@@ -138,7 +140,7 @@ def render(runs: list[Result], agg, figures: list[tuple[str, str]], notes: str |
                    lay.plain, timed)
     out += section("Matching time, ms per run", "matching_ms_total", 1, 0,
                    "Distance matrix plus matcher, all sequences of a run", lay.plain, timed)
-    if long is not None:
+    if long is not None and not lay.sweeps:
         out += sections.cost_section(long, lay)
     h, rows = grid.pivot(agg.assign(n_mean=agg["n_seeds"], n_std=float("nan")), "n", 1, 0, rows=lay.labels)
     out += ["## Seeds per cell", "", "Number of noise seeds averaged in each cell above.", "", grid.md_table(h, rows), ""]

@@ -175,12 +175,15 @@ def ceiling_section(agg, protocols: dict[str, Protocol], ours: str) -> list[str]
                       "best row: strict recall at 100% precision, %", "seeds"], rows), ""]
 
 
-def cost_section(df, lay: Layout) -> list[str]:
+def cost_section(df, lay: Layout, level: str = "##") -> list[str]:
     """Per-frame cost of each K from the runs' timings, beside K = 1 (mean over every run of the
-    row, all protocols and seeds)."""
+    row, all protocols and seeds), under a heading of `level`."""
     if not lay.k_groups:
         return []
-    cols = ("mapping_ms_per_frame", "descriptor_ms_per_frame", "matching_ms_per_frame")
+
+    def mean(sub, col: str) -> float:
+        return float(np.nanmean(sub[col])) if col in sub and sub[col].notna().any() else np.nan
+
     rows = []
     for g in lay.k_groups:
         base = None
@@ -188,16 +191,22 @@ def cost_section(df, lay: Layout) -> list[str]:
             sub = df[df["descriptor"] == lb]
             if sub.empty:
                 continue
-            vals = [float(np.nanmean(sub[c])) if sub[c].notna().any() else np.nan for c in cols]
-            total = float(np.nansum(vals))
+            mapping, cut, match = (mean(sub, c) for c in ("mapping_ms_per_frame", "cut_ms_per_frame",
+                                                           "matching_ms_per_frame"))
+            describe = mean(sub, "query_describe_ms_per_frame")
+            if not np.isfinite(describe):  # runs from before the rotation search: per map described
+                describe = mean(sub, "descriptor_ms_per_frame")
+            total = float(np.nansum([mapping, describe, match]))
             base = total if label_parts(lb)["k"] == 1 else base
-            ratio = f"{total / base:.2f}×" if base else "—"
-            rows.append([lb, str(label_parts(lb)["k"]), *(f"{v:.2f}" if np.isfinite(v) else "n/a" for v in vals),
-                         f"{total:.2f}", ratio, str(len(sub))])
-    return ["## Cost of rotation search", "",
+            rows.append([lb, str(label_parts(lb)["k"]),
+                         *(f"{v:.2f}" if np.isfinite(v) else "n/a" for v in (mapping, cut, describe, match)),
+                         f"{total:.2f}", f"{total / base:.2f}×" if base else "—", str(len(sub))])
+    return [f"{level} Cost of rotation search", "",
             "Milliseconds per query frame on the machine above, mean over every run of the row (all protocols and "
-            "seeds): local map update plus the cut of every viewpoint set (`mapping`), feature inference "
-            "(`description`, as the run recorded it), distances plus matcher (`matching`, the run's total over its "
-            "frames).", "",
-            md_table(["descriptor · matcher", "K", "mapping", "description", "matching", "total", "vs K = 1", "runs"],
-                     rows), ""]
+            "seeds), from the runs' timings: `mapping` = local map update plus cutting every viewpoint set, as "
+            "recorded by the pass that built the maps (a bench pass cuts the sets of every protocol at once), of "
+            "which `cuts` = the time spent cutting the viewpoint sets (all K headings) from the local map; `describing "
+            "queries` = features of the query maps at all K headings; `matching` = distances (the minimum over "
+            "K) plus matcher.", "",
+            md_table(["descriptor · matcher", "K", "mapping", "cuts", "describing queries", "matching", "total",
+                      "vs K = 1", "runs"], rows), ""]

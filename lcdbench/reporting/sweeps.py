@@ -121,13 +121,12 @@ def sweep_figure(curves, sweep: Sweep, labels: list[str], out_dir: Path, simulat
                         ax.fill_between(x, y - sd, y + sd, color=st["color"], alpha=0.15, lw=0)
                     handles.setdefault(lb if lb == ORACLE_LABEL else lb.partition(" · ")[0], line)
                 ax.set_ylim(-0.02, 1.02)
-                ax.set_xticks(xs)
-                ax.tick_params(axis="x", labelrotation=45 if len(xs) > 6 else 0)
+                ax.set_xticks(xs, [f"{x:g}" for x in xs], fontsize=8)
                 ax.grid(alpha=0.3)
                 if i == 0:
                     ax.set_title(name)
                 if j == 0:
-                    ax.set_ylabel(f"{m}" if m else name)
+                    ax.set_ylabel(f"matcher: {m}" if m else name)
                 if i == len(matchers) - 1:
                     ax.set_xlabel(sweep.axis_label)
         title = f"{sweep.family.name}: {sweep.fixed_text()}; mean ± std over noise seeds"
