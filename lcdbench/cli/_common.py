@@ -9,7 +9,8 @@ from ..errors import NotImplementedYet
 
 dataset_option = click.option(
     "--dataset", default=defaults.DATASET, show_default=True,
-    help="Dataset spec: 'sim' (embedded simulator, SIMULATED data) or 'kitti:ROOT'.",
+    help="Dataset spec: 'sim' (embedded simulator, SIMULATED data), 'kitti:ROOT', 'folder:PATH[,KEY=VALUE...]' "
+         "or 'rosbag:PATH[,KEY=VALUE...]' (options: README).",
 )
 
 

@@ -1,0 +1,434 @@
+"""The `rosbag` dataset: scans and poses from a ROS 1 or ROS 2 bag (`--dataset rosbag:PATH[,KEY=VALUE...]`).
+
+Read with the pure-Python `rosbags` library (`pip install "lcdbench[ros]"`; no ROS needed).
+PATH is a ROS 1 `.bag` file, a ROS 2 bag folder (`metadata.yaml` with `.db3` or `.mcap`), or a
+folder of such bags: one bag is one sequence, named after the bag. Options:
+
+    topic=TOPIC        the sensor_msgs/PointCloud2 topic (default: the only one)
+    poses=SOURCE       TOPIC: a nav_msgs/Odometry, geometry_msgs/PoseStamped or
+                       PoseWithCovarianceStamped topic (default: the only such topic);
+                       tf: /tf and /tf_static from world_frame to the cloud's frame;
+                       FILE: a TUM (or KITTI, one pose a scan) trajectory, relative to the bag;
+                       odometry: KISS-ICP over the scans (drifts; not ground truth)
+    world_frame=FRAME  with poses=tf: the fixed frame (default: the root of the TF tree)
+    tolerance=SECONDS  scan-pose pairing tolerance (default poses.POSE_TOLERANCE_S)
+
+Scans are stamped by their header; poses are paired with them by timestamp
+(lcdbench.datasets.poses.pair_poses: interpolated between poses within the tolerance, else the
+nearest within it); scans without a pose are dropped and counted. A pose topic whose frame
+(Odometry's child_frame_id) is not the cloud's frame is moved onto the sensor with /tf_static
+when that holds the extrinsic. Fields x, y, z and intensity (any numeric type; intensity 0 when
+absent) are read from organised or unorganised clouds; non-finite points are dropped and counted.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import ConfigError, DataError
+from ..frames import Dataset, Sequence
+from . import poses as P
+from .folder import MIN_COVERAGE, attach_poses, split_spec
+
+log = logging.getLogger(__name__)
+
+ROSBAG_OPTIONS: dict[str, Any] = {"topic": None, "poses": None, "world_frame": None,
+                                  "tolerance": P.POSE_TOLERANCE_S}
+CLOUD_TYPE = "sensor_msgs/msg/PointCloud2"
+POSE_TYPES = ("nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped")
+TF_TOPICS = ("/tf", "/tf_static")
+#: PointField datatypes (sensor_msgs/PointField) as numpy type codes.
+POINTFIELD_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
+
+
+def _need_rosbags() -> None:
+    try:
+        import rosbags  # noqa: F401
+    except ImportError:
+        raise ConfigError('the rosbag dataset needs the rosbags library: pip install "lcdbench[ros]"') from None
+
+
+def _bag_errors() -> tuple[type[BaseException], ...]:
+    """What the rosbags readers raise on a broken or truncated bag."""
+    from rosbags.highlevel import AnyReaderError
+    from rosbags.rosbag1 import ReaderError as Reader1Error
+    from rosbags.rosbag2 import ReaderError as Reader2Error
+    from rosbags.serde import SerdeError
+    from rosbags.typesys import TypesysError
+
+    return (AnyReaderError, Reader1Error, Reader2Error, SerdeError, TypesysError, OSError, ValueError, KeyError,
+            EOFError, IndexError)
+
+
+def _stamp(header: Any) -> float:
+    return float(header.stamp.sec) + 1e-9 * float(header.stamp.nanosec)
+
+
+def _matrix(t: Any, q: Any) -> np.ndarray:
+    return P.quat_to_matrix(np.array([[t.x, t.y, t.z]]), np.array([[q.x, q.y, q.z, q.w]]))[0]
+
+
+def cloud_points(msg: Any, where: str) -> tuple[np.ndarray, int]:
+    """x, y, z, intensity (N, 4) float32 of a PointCloud2 message without non-finite points,
+    and how many were dropped."""
+    fields = {f.name: f for f in msg.fields}
+    missing = [k for k in "xyz" if k not in fields]
+    if missing:
+        raise DataError(f"{where}: PointCloud2 has no field(s) {', '.join(missing)} (fields: {', '.join(fields)})")
+    names = [k for k in ("x", "y", "z", "intensity") if k in fields]
+    endian = ">" if msg.is_bigendian else "<"
+    try:
+        formats = [endian + POINTFIELD_TYPES[int(fields[k].datatype)] for k in names]
+    except KeyError:
+        raise DataError(f"{where}: PointCloud2 field of unknown datatype") from None
+    dt = np.dtype({"names": names, "formats": formats, "offsets": [int(fields[k].offset) for k in names],
+                   "itemsize": int(msg.point_step)})
+    h, w, step, row = int(msg.height), int(msg.width), int(msg.point_step), int(msg.row_step)
+    data = np.asarray(msg.data, dtype=np.uint8)
+    if w * step > row or len(data) < h * row:
+        raise DataError(f"{where}: PointCloud2 data holds {len(data)} bytes, {h} x {row} expected (truncated?)")
+    rows = data[: h * row].reshape(h, row)[:, : w * step]
+    arr = np.ascontiguousarray(rows).view(dt).reshape(-1)
+    pts = np.zeros((len(arr), 4), dtype=np.float32)
+    for k, name in enumerate(names):
+        pts[:, k] = arr[name]
+    ok = np.isfinite(pts).all(axis=1)
+    dropped = int(len(pts) - ok.sum())
+    return (np.ascontiguousarray(pts[ok]) if dropped else pts), dropped
+
+
+@dataclass
+class _TF:
+    """Transforms of /tf and /tf_static: parent of each child frame, static transforms and
+    time series of dynamic ones."""
+
+    parent: dict[str, str] = field(default_factory=dict)
+    static: dict[str, np.ndarray] = field(default_factory=dict)
+    series: dict[str, tuple[list[float], list[np.ndarray]]] = field(default_factory=dict)
+
+    def add(self, tf: Any, static: bool) -> None:
+        child, par = tf.child_frame_id.strip("/"), tf.header.frame_id.strip("/")
+        self.parent[child] = par
+        m = _matrix(tf.transform.translation, tf.transform.rotation)
+        if static:
+            self.static[child] = m
+        else:
+            ts, ms = self.series.setdefault(child, ([], []))
+            ts.append(_stamp(tf.header))
+            ms.append(m)
+
+    def chain(self, frame: str) -> list[str]:
+        """`frame` and its ancestors up to the root."""
+        out = [frame]
+        while out[-1] in self.parent and len(out) < 64:
+            out.append(self.parent[out[-1]])
+        return out
+
+    def from_root(self, frame: str, times: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+        """T_root_frame at `times` and the mask of times at which every dynamic link has a pose."""
+        out = np.tile(np.eye(4), (len(times), 1, 1))
+        ok = np.ones(len(times), dtype=bool)
+        for child in self.chain(frame)[:-1]:
+            if child in self.static:
+                link = np.broadcast_to(self.static[child], out.shape)
+            else:
+                ts, ms = self.series[child]
+                order = np.argsort(ts, kind="stable")
+                t_arr, m_arr = np.asarray(ts)[order], np.asarray(ms)[order]
+                t_arr, first = np.unique(t_arr, return_index=True)
+                got, keep = P.pair_poses(times, t_arr, m_arr[first], tol)
+                link = np.tile(np.eye(4), (len(times), 1, 1))
+                link[keep] = got
+                mask = np.zeros(len(times), dtype=bool)
+                mask[keep] = True
+                ok &= mask
+            out = link @ out
+        return out, ok
+
+    def static_between(self, a: str, b: str) -> np.ndarray | None:
+        """T_a_b when a and b are joined by static links only, else None."""
+        ca, cb = self.chain(a), self.chain(b)
+        common = next((f for f in ca if f in cb), None)
+        if common is None or any(f not in self.static for f in ca[: ca.index(common)] + cb[: cb.index(common)]):
+            return None
+        ra = self.from_root_static(ca[: ca.index(common) + 1])
+        rb = self.from_root_static(cb[: cb.index(common) + 1])
+        return np.linalg.inv(ra) @ rb
+
+    def from_root_static(self, chain: list[str]) -> np.ndarray:
+        """T_last_first for a chain of static links (first = the frame, last = an ancestor)."""
+        out = np.eye(4)
+        for child in chain[:-1]:
+            out = self.static[child] @ out
+        return out
+
+
+def _bag_files(path: Path) -> list[Path]:
+    return [path] if path.is_file() else [p for p in sorted(path.iterdir()) if p.suffix in (".db3", ".mcap")]
+
+
+class BagSequence(Sequence):
+    """One bag as a sequence: the scan index and poses are read at open, scans on demand."""
+
+    def __init__(self, bag: Path, seq_id: str, opts: dict[str, Any]) -> None:
+        self.id = seq_id
+        self.bag = bag
+        self.opts = opts
+        self.dropped_points = 0
+        self.dropped_by_frame: dict[int, int] = {}
+        self._reader = None
+        self._lock = threading.Lock()
+        self._index()
+
+    # -- reading -----------------------------------------------------------------------------
+    def _open(self):
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import Stores, get_typestore
+
+        try:
+            reader = AnyReader([self.bag], default_typestore=get_typestore(Stores.LATEST))
+            reader.open()
+        except _bag_errors() as e:
+            raise DataError(f"{self.bag}: cannot read bag ({type(e).__name__}: {e})") from None
+        return reader
+
+    def _messages(self, reader, conns, start=None, stop=None):
+        try:
+            for conn, t, raw in reader.messages(connections=conns, start=start, stop=stop):
+                yield conn, t, reader.deserialize(raw, conn.msgtype)
+        except _bag_errors() as e:
+            raise DataError(f"{self.bag}: cannot read bag ({type(e).__name__}: {e})") from None
+
+    def _index(self) -> None:
+        _need_rosbags()
+        reader = self._open()
+        try:
+            by_type: dict[str, list[str]] = {}
+            for c in reader.connections:
+                by_type.setdefault(c.msgtype, [])
+                if c.topic not in by_type[c.msgtype]:
+                    by_type[c.msgtype].append(c.topic)
+            topics = sorted({c.topic for c in reader.connections})
+            clouds = by_type.get(CLOUD_TYPE, [])
+            topic = self.opts["topic"]
+            if topic is None:
+                if len(clouds) != 1:
+                    raise DataError(f"{self.bag}: {len(clouds)} PointCloud2 topics ({', '.join(clouds) or 'none'}); "
+                                    "name one with topic=TOPIC")
+                topic = clouds[0]
+            elif topic not in clouds:
+                what = "is not a PointCloud2 topic" if topic in topics else "does not exist"
+                raise DataError(f"{self.bag}: topic {topic} {what} (PointCloud2 topics: {', '.join(clouds) or 'none'})")
+            self.topic = topic
+            stamps, logtimes, frames = [], [], set()
+            for _, t, msg in self._messages(reader, [c for c in reader.connections if c.topic == topic]):
+                stamps.append(_stamp(msg.header))
+                logtimes.append(t)
+                frames.add(msg.header.frame_id.strip("/"))
+            if not stamps:
+                raise DataError(f"{self.bag}: topic {topic} holds no messages")
+            self.sensor_frame = sorted(frames)[0]
+            scan_times = np.asarray(stamps)
+            self._logtimes = np.asarray(logtimes, dtype=np.int64)
+            order = np.argsort(scan_times, kind="stable")
+            scan_times, self._logtimes = scan_times[order], self._logtimes[order]
+            self.notes: dict[str, Any] = {"scans": len(scan_times), "topic": topic}
+            self._poses: np.ndarray | None = None
+            src = self.opts["poses"]
+            if src == "odometry":
+                from .odometry import OdometryPoses
+
+                self._times, self.unposed_scans = scan_times, 0
+                self._odometry = OdometryPoses(self, self.opts)
+                self.notes.update(self._odometry.notes())
+                return
+            poses, times, keep = self._pose_source(reader, src, by_type, topics, scan_times)
+        finally:
+            reader.close()
+        self._poses, self._times = poses, times
+        self._logtimes = self._logtimes[keep]
+        self.unposed_scans = len(scan_times) - len(keep)
+        self.notes["unposed_scans"] = self.unposed_scans
+
+    def _pose_source(self, reader, src: str | None, by_type: dict[str, list[str]], topics: list[str],
+                     scan_times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        tol = self.opts["tolerance"]
+        pose_topics = [t for ty in POSE_TYPES for t in by_type.get(ty, [])]
+        if src is None:
+            if len(pose_topics) != 1:
+                raise DataError(
+                    f"{self.bag}: {'no' if not pose_topics else 'several'} pose topics "
+                    f"({', '.join(pose_topics) or 'no nav_msgs/Odometry or geometry_msgs/PoseStamped'}); "
+                    "give poses=TOPIC, poses=tf, poses=FILE (TUM) or poses=odometry"
+                )
+            src = pose_topics[0]
+        if src == "tf":
+            return self._tf_poses(reader, topics, scan_times, tol)
+        if src in pose_topics:
+            return self._topic_poses(reader, src, scan_times, tol)
+        if src in topics:
+            raise DataError(f"{self.bag}: topic {src} is not a pose topic (pose topics: {', '.join(pose_topics) or 'none'})")
+        path = Path(src) if Path(src).is_absolute() else self.bag.parent / src
+        if not path.exists():
+            raise DataError(f"{self.bag}: pose source {src} is neither a topic of the bag nor a file "
+                            f"(pose topics: {', '.join(pose_topics) or 'none'})")
+        self.pose_file = path
+        self.notes["pose_source"] = f"{path.name} (file)"
+        return attach_poses(f"{self.bag} {self.topic}", scan_times, P.read_trajectory(path), len(scan_times), tol)
+
+    def _read_tf(self, reader) -> _TF:
+        tf = _TF()
+        conns = [c for c in reader.connections if c.topic in TF_TOPICS]
+        for conn, _, msg in self._messages(reader, conns):
+            for t in msg.transforms:
+                tf.add(t, conn.topic == "/tf_static")
+        return tf
+
+    def _topic_poses(self, reader, topic: str, scan_times: np.ndarray, tol: float):
+        conns = [c for c in reader.connections if c.topic == topic]
+        times, mats, bodies = [], [], set()
+        for conn, _, msg in self._messages(reader, conns):
+            pose = msg.pose.pose if conn.msgtype != "geometry_msgs/msg/PoseStamped" else msg.pose
+            times.append(_stamp(msg.header))
+            mats.append(_matrix(pose.position, pose.orientation))
+            if conn.msgtype == "nav_msgs/msg/Odometry" and msg.child_frame_id:
+                bodies.add(msg.child_frame_id.strip("/"))
+        if not times:
+            raise DataError(f"{self.bag}: pose topic {topic} holds no messages")
+        order = np.argsort(times, kind="stable")
+        t_arr, first = np.unique(np.asarray(times)[order], return_index=True)
+        traj = P.Trajectory(np.asarray(mats)[order][first], t_arr, "topic")
+        self.notes["pose_source"] = f"{topic} (topic)"
+        body = next(iter(bodies)) if len(bodies) == 1 else None
+        if body and body != self.sensor_frame and any(t in (c.topic for c in reader.connections) for t in TF_TOPICS):
+            extr = self._read_tf(reader).static_between(body, self.sensor_frame)
+            if extr is not None:
+                traj.poses = traj.poses @ extr
+                self.notes["extrinsic"] = f"{body} -> {self.sensor_frame} from /tf_static"
+        if "extrinsic" not in self.notes and body and body != self.sensor_frame:
+            log.warning("%s: poses of %s are taken as poses of the sensor frame %s (no static transform found)",
+                        self.bag, body, self.sensor_frame)
+        return attach_poses(f"{self.bag} {self.topic}", scan_times, traj, len(scan_times), tol)
+
+    def _tf_poses(self, reader, topics: list[str], scan_times: np.ndarray, tol: float):
+        if not any(t in topics for t in TF_TOPICS):
+            raise DataError(f"{self.bag}: poses=tf but the bag has no /tf or /tf_static topic")
+        tf = self._read_tf(reader)
+        chain = tf.chain(self.sensor_frame)
+        world = (self.opts["world_frame"] or chain[-1]).strip("/")
+        if len(chain) == 1 or world not in chain:
+            raise DataError(f"{self.bag}: /tf has no transform from {world} to the cloud frame {self.sensor_frame} "
+                            f"(frames above it: {' <- '.join(chain)})")
+        t_root_s, ok_s = tf.from_root(self.sensor_frame, scan_times, tol)
+        t_root_w, ok_w = tf.from_root(world, scan_times, tol)
+        keep = np.nonzero(ok_s & ok_w)[0]
+        n = len(scan_times)
+        if len(keep) < max(2, MIN_COVERAGE * n):
+            raise DataError(f"{self.bag}: /tf does not cover the scans: {len(keep)} of {n} scans have a "
+                            f"{world} -> {self.sensor_frame} transform within {tol:g} s")
+        if len(keep) < n:
+            log.warning("%s: %d of %d scans have no /tf pose within %g s and are dropped", self.bag, n - len(keep), n, tol)
+        self.notes["pose_source"] = f"/tf {world} -> {self.sensor_frame}"
+        poses = np.linalg.inv(t_root_w[keep]) @ t_root_s[keep]
+        return poses, scan_times[keep], keep
+
+    # -- the Sequence interface ----------------------------------------------------------------
+    @property
+    def poses(self) -> np.ndarray:
+        if self._poses is None:
+            self._poses = self._odometry.poses()
+        return self._poses
+
+    @property
+    def times(self) -> np.ndarray:
+        return self._times
+
+    def __len__(self) -> int:
+        return len(self._logtimes)
+
+    def points(self, i: int) -> np.ndarray:
+        i = range(len(self))[i]
+        t = int(self._logtimes[i])
+        with self._lock:
+            if self._reader is None:
+                self._reader = self._open()
+                self._reader_conns = [c for c in self._reader.connections if c.topic == self.topic]
+            msg = None
+            for _, _, m in self._messages(self._reader, self._reader_conns, start=t, stop=t + 1):
+                if abs(_stamp(m.header) - self._times[i]) < 1e-9 or msg is None:
+                    msg = m
+        if msg is None:
+            raise DataError(f"{self.bag}: scan {i} of {self.topic} (log time {t}) could not be read again")
+        pts, dropped = cloud_points(msg, f"{self.bag} {self.topic} scan {i}")
+        if dropped and i not in self.dropped_by_frame:
+            self.dropped_by_frame[i] = dropped
+            self.dropped_points += dropped
+            log.warning("%s %s scan %d: dropped %d non-finite points (%d so far)", self.bag, self.topic, i, dropped,
+                        self.dropped_points)
+        return pts
+
+    def identity(self) -> str:
+        h = hashlib.sha256(repr(sorted((k, str(v)) for k, v in self.opts.items())).encode())
+        for f in _bag_files(self.bag):
+            st = f.stat()
+            h.update(f"{f.name}:{st.st_size}:{st.st_mtime_ns};".encode())
+        if getattr(self, "pose_file", None) is not None:
+            h.update(self.pose_file.read_bytes())
+        return "rosbag-" + h.hexdigest()[:16]
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_reader"] = None
+        state.pop("_reader_conns", None)
+        state["_lock"] = None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
+
+
+def _is_bag(p: Path) -> bool:
+    return (p.is_file() and p.suffix == ".bag") or (p.is_dir() and (p / "metadata.yaml").is_file())
+
+
+class RosbagDataset(Dataset):
+    """ROS 1 / ROS 2 bags (`--dataset rosbag:PATH[,KEY=VALUE...]`): one bag, or a folder of bags,
+    one sequence a bag."""
+
+    name = "rosbag"
+
+    def __init__(self, arg: str | None = None) -> None:
+        super().__init__(arg)
+        self.path, self.opts = split_spec("rosbag", arg, ROSBAG_OPTIONS)
+        if not self.path.exists():
+            raise DataError(f"{self.path}: no such bag or folder")
+
+    def _bags(self) -> dict[str, Path]:
+        if _is_bag(self.path):
+            return {self.path.stem if self.path.is_file() else Path(os.path.abspath(self.path)).name: self.path}
+        bags = {(p.stem if p.is_file() else p.name): p for p in sorted(self.path.iterdir()) if _is_bag(p)}
+        if not bags:
+            raise DataError(f"{self.path}: not a ROS 1 .bag, a ROS 2 bag folder (metadata.yaml) or a folder of bags")
+        return bags
+
+    def sequences(self) -> list[str]:
+        return list(self._bags())
+
+    def default_sequences(self) -> list[str]:
+        """Every bag (the protocol's test sequence ids mean nothing here)."""
+        return self.sequences()
+
+    def open(self, sequence: str) -> BagSequence:
+        bags = self._bags()
+        if sequence not in bags:
+            raise ConfigError(f"rosbag dataset {self.path} has no sequence {sequence!r}; known: {', '.join(bags)}")
+        return BagSequence(bags[sequence], sequence, self.opts)
