@@ -89,30 +89,30 @@ def _track(n: int) -> np.ndarray:
 
 
 def _save(root: Path, descriptor: str, protocol: str, seed: int, quality: float, rotations: int = 1,
-          frame: str | None = None) -> Path:
+          frame: str | None = None, n: int = N) -> Path:
     """A run folder with synthetic scores (correct with probability `quality`) and the
-    protocol's true viewpoints on a straight 60-frame track."""
+    protocol's true viewpoints on a straight track of `n` frames."""
     p = load_protocol(protocol).with_seed(seed)
     rng = np.random.default_rng([seed, len(descriptor), rotations, int(100 * quality)])
-    correct = rng.random(N) < quality
-    true = _track(N)
+    correct = rng.random(n) < quality
+    true = _track(n)
     arrays = {
-        "sequence": np.array(["00"] * N), "query_index": np.arange(N), "pred_ref": np.arange(N),
-        "score": rng.normal(0, 1, N) + 1.2 * correct, "correct": correct, "has_true_match": np.ones(N, bool),
+        "sequence": np.array(["00"] * n), "query_index": np.arange(n), "pred_ref": np.arange(n),
+        "score": rng.normal(0, 1, n) + 1.2 * correct, "correct": correct, "has_true_match": np.ones(n, bool),
         "query_viewpoint": p.query_viewpoints(true, "00"), "true_xy_yaw": true,
     }
     m = lcd_metrics(arrays["score"], arrays["correct"], arrays["has_true_match"])
     config = {"descriptor": descriptor, "protocol": p.to_dict(), "dataset": "sim", "sequences": ["00"],
               "matcher": "seqslam", "descriptor_conf": {}, "matcher_conf": {},
-              "mapper_conf": {"frame": frame} if frame else {}, "frames": N, "rotations": rotations}
+              "mapper_conf": {"frame": frame} if frame else {}, "frames": n, "rotations": rotations}
     info = {"schema_version": SCHEMA_VERSION, "lcdbench_version": "0.1.0", "created_utc": "2026-01-01T00:00:00+00:00",
             "machine": {"node": "h", "machine": "x86_64", "cpu_count": 2, "python": "3.11"}, "git_commit": "0",
             "descriptor": descriptor, "protocol": protocol, "matcher": "seqslam", "dataset": "sim", "simulated": True,
-            "sequences": ["00"], "n_frames": {"00": N}, "seed": seed, "config": config, "rotations": rotations,
+            "sequences": ["00"], "n_frames": {"00": n}, "seed": seed, "config": config, "rotations": rotations,
             "map_frame": frame or "heading", "fingerprint_fields": {"config": config}}
     timings = {"mapping_ms_per_frame": 2.0 * rotations, "descriptor_ms_per_frame": 1.0 * rotations,
                "matching_ms_total": 60.0}
-    folder = root / f"{descriptor}__{protocol}__seqslam__seed{seed}__K{rotations}{frame or ''}"
+    folder = root / f"{descriptor}__{protocol}__seqslam__seed{seed}__K{rotations}{frame or ''}{'' if n == N else n}"
     Result(info, m, {"00": m}, timings, arrays).save(folder)
     return folder
 
@@ -244,3 +244,25 @@ def test_rows_never_pool_across_rotations_or_map_frame(tmp_path: Path) -> None:
     shutil.rmtree(sneaky)
     runs = load_runs([tmp_path])
     check_poolable(runs)
+
+
+def test_upper_bound_uses_the_largest_frame_set(tmp_path: Path) -> None:
+    """Quick runs on fewer frames beside full ones do not break the upper-bound row: it is
+    computed from the full runs, one per seed."""
+    from lcdbench.reporting.ceiling import oracle_runs
+    from lcdbench.reporting.collect import load_runs
+
+    for seed in (0, 1):
+        _save(tmp_path, "sad", "T10_R0.1", seed, 0.7)
+    _save(tmp_path, "mix", "T10_R0.1", 0, 0.7, n=30)
+    _save(tmp_path, "mix", "T10_R0.1", 2, 0.7, n=30)
+    bounds = oracle_runs(load_runs([tmp_path]))
+    assert [(b.info["seed"], b.info["n_frames"]["00"]) for b in bounds] == [(0, N), (1, N)]
+    rows = json.loads(_report_json(tmp_path).read_text())
+    assert {r["descriptor"]: r["n_seeds"] for r in rows}["ORACLE: upper bound from true poses"] == 2
+
+
+def _report_json(runs: Path) -> Path:
+    from lcdbench.reporting import make_report
+
+    return make_report([runs], runs.parent / f"{runs.name}.json", fmt="json")

@@ -54,7 +54,13 @@ def _sample_figures(ctx: click.Context, sequence: str, frames: str):
 def command(ctx: click.Context, results: tuple[str, ...], output: str, fmt: str, figures: bool, samples: bool,
             sample_sequence: str, sample_frames: str, notes: str | None) -> None:
     """Tables (recall at 100% precision in both conventions, ROC AUC, max F1, AP, timings),
-    mean ± std over noise seeds, and figures, from RESULTS (run folders or folders of runs)."""
+    mean ± std over noise seeds, and figures, from RESULTS (run folders or folders of runs).
+
+    Sections: the paper grid; the rotation search (K) and the map frames beside the plain rows;
+    the revisit grid; robustness curves and tables for every protocol family sweep with two or
+    more members present (sweep-heading, sweep-translation; PNG and PDF), with the cost of each
+    K; the protocol ceiling. Every table has an ORACLE upper-bound row, recomputed from the
+    runs' saved viewpoints (true poses), never a method."""
     from ..reporting import make_report
     from . import INVOCATION
 

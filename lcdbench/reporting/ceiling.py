@@ -90,19 +90,27 @@ def _oracle_result(src: Result) -> Result:
     return Result(info, metrics, per_seq, {}, arrays)
 
 
+def _signature(r: Result) -> tuple:
+    return (tuple(r.info.get("sequences") or ()), tuple(sorted((r.info.get("n_frames") or {}).items())),
+            r.info.get("dataset"))
+
+
 def oracle_runs(runs: list[Result]) -> list[Result]:
     """One oracle Result per (protocol, seed) among the runs whose arrays hold the viewpoints
-    (runs under the `oracle` matcher are not used: they compute the same thing). Runs of one
-    protocol and seed on other frames or sequences than the first are left out with a warning."""
-    first: dict[tuple[str, int], Result] = {}
+    (runs under the `oracle` matcher are not used: they compute the same thing). Per protocol
+    the bound covers the runs with the most frames (e.g. the full runs beside quick `--frames`
+    ones); runs of that protocol on other frames are left out with a warning."""
+    by_proto: dict[str, dict[tuple, dict[int, Result]]] = {}
     for r in runs:
         if is_upper_bound(r.info) or not all(k in r.arrays for k in _NEEDED):
             continue
-        key = (r.info["protocol"], int(r.info.get("seed", 0)))
-        if key not in first:
-            first[key] = r
-        elif (r.info.get("n_frames"), r.info.get("sequences")) != (first[key].info.get("n_frames"),
-                                                                    first[key].info.get("sequences")):
-            log.warning("upper bound of %s seed %d: %s covers other frames than %s; the bound uses the latter",
-                        key[0], key[1], r.info.get("run_dir"), first[key].info.get("run_dir"))
-    return [_oracle_result(r) for r in first.values()]
+        sig = by_proto.setdefault(r.info["protocol"], {}).setdefault(_signature(r), {})
+        sig.setdefault(int(r.info.get("seed", 0)), r)
+    out = []
+    for proto, sigs in by_proto.items():
+        best = max(sigs, key=lambda s: (sum(n for _, n in s[1]), len(sigs[s])))
+        if len(sigs) > 1:
+            log.warning("upper bound of %s: runs on %d different frame sets; the bound uses the largest (%s)",
+                        proto, len(sigs), ", ".join(f"{k}: {n}" for k, n in best[1]))
+        out += [_oracle_result(r) for _, r in sorted(sigs[best].items())]
+    return out

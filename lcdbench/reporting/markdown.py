@@ -103,7 +103,7 @@ def render(runs: list[Result], agg, figures: list[tuple[str, str]], notes: str |
 
     def section(title: str, metric: str, scale: float, digits: int, note: str, rows: list[str] = main_rows,
                 protos: list[str] = lay.main_protos) -> list[str]:
-        rows = [r for r in rows if sections._has(agg, r, protos)]
+        rows = [r for r in rows if sections.has_cells(agg, r, protos)]
         if not rows or not protos:
             return []
         h, body = grid.pivot(agg, metric, scale, digits, rows=rows, protos=protos)

@@ -66,14 +66,15 @@ def layout(agg, protocols: dict[str, Protocol], families: dict[str, ProtocolFami
     return Layout(labels, plain, main, revisit, sweeps, _groups(labels, "k", False), _groups(labels, "frame", True))
 
 
-def _has(agg, label: str, protos: list[str]) -> bool:
+def has_cells(agg, label: str, protos: list[str]) -> bool:
+    """Whether row `label` has a run under any of `protos`."""
     return bool(((agg["descriptor"] == label) & agg["protocol"].isin(protos)).any())
 
 
 def metric_tables(agg, rows: list[str], protos: list[str], ours: str, seeds_note: str,
                   headers: list[str] | None = None, level: str = "###") -> list[str]:
     """The COMPACT_METRICS tables of `rows` x `protos` (rows without a run there left out)."""
-    rows = [r for r in rows if _has(agg, r, protos)]
+    rows = [r for r in rows if has_cells(agg, r, protos)]
     if not rows or not protos:
         return []
     out = []
