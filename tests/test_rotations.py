@@ -37,6 +37,24 @@ def test_rotation_keys_reduce_the_fraction() -> None:
     assert rotation_key("q", 12, 48) == rotation_key("q", 3, 12) == "q@rot1/4"
 
 
+@pytest.mark.parametrize("spec", [SPEC, MapSpec((20, 24, 10), (50, 40), 25.0, (-2.0, 4.0))])
+def test_vectorised_cut_equals_one_cut_per_heading(spec: MapSpec) -> None:
+    from lcdbench.mapping.extract import cut_view, cut_views
+
+    rng = np.random.default_rng(1)
+    anchor = np.array([120, -340, 7])
+    keys = anchor + np.c_[rng.integers(-62, 62, (5000, 2)), rng.integers(-16, 24, 5000)]
+    xy, sz = np.array([60.3, -169.8]), 3.8
+    heads = 0.7 + 2 * np.pi * np.arange(11) / 11
+    tops, voxs, near = cut_views(keys, anchor, 0.5, 30.0, xy, heads, sz, spec, near_of=(0, 6))
+    for k, h in enumerate(heads):
+        top, vox, cells = cut_view(keys, anchor, 0.5, 30.0, np.array([*xy, h]), sz, spec)
+        np.testing.assert_array_equal(tops[k], top)
+        np.testing.assert_array_equal(voxs[k], vox)
+        if k in (0, 6):
+            np.testing.assert_array_equal(near[(0, 6).index(k)], cells)
+
+
 def test_k1_distance_is_the_plain_distance_bit_for_bit() -> None:
     seq = street_sequence()
     sad = registry.create("descriptor", "sad")

@@ -71,7 +71,7 @@ def view_base(anchor: np.ndarray, res: float, viewpoint: np.ndarray, sensor_z: n
 
 
 #: Headings cut per vectorised step (bounds the (headings, cells) temporaries).
-HEADING_CHUNK = 8
+HEADING_CHUNK = 4
 
 
 def cut_view(keys: np.ndarray, anchor: np.ndarray, res: float, radius: float, viewpoint: np.ndarray,
@@ -107,8 +107,8 @@ def cut_views(keys: np.ndarray, anchor: np.ndarray, res: float, radius: float, x
     fl = (z - z0) * np.float32(levels / (z1 - z0))
     okl = (fl >= 0) & (fl < levels)
     il = fl.astype(np.int64)
-    vox = np.zeros((n_h, X * Y * Z), bool)
-    col = np.zeros((n_h, H * W * levels), bool)
+    vox = np.zeros(n_h * X * Y * Z, bool)
+    col = np.zeros(n_h * H * W * levels, bool)
     near: dict[int, np.ndarray] = {}
     r2 = np.float32(radius * radius)
     for h0 in range(0, n_h, HEADING_CHUNK):
@@ -120,17 +120,17 @@ def cut_views(keys: np.ndarray, anchor: np.ndarray, res: float, radius: float, x
         for j, h in enumerate(hs):
             if h in near_of:
                 near[h] = rel[x[j] * x[j] + y[j] * y[j] <= r2]
-        row = np.arange(len(hs), dtype=np.int64)[:, None]
+        row = np.arange(h0, h0 + len(hs), dtype=np.int64)[:, None]
         fx = (x + e) * np.float32(X / (2 * e))
         fy = (y + e) * np.float32(Y / (2 * e))
         ok = (fx >= 0) & (fx < X) & (fy >= 0) & (fy < Y) & okz
-        flat = (fx.astype(np.int64) * Y + fy.astype(np.int64)) * Z + iz
-        vox[h0 + np.broadcast_to(row, ok.shape)[ok], flat[ok]] = True
+        flat = (fx.astype(np.int64) * Y + fy.astype(np.int64)) * Z + (iz + row * (X * Y * Z))
+        vox[flat[ok]] = True
         fr = (e - x) * np.float32(H / (2 * e))
         fc = (e - y) * np.float32(W / (2 * e))
         ok = (fr >= 0) & (fr < H) & (fc >= 0) & (fc < W) & okl
-        flat = (fr.astype(np.int64) * W + fc.astype(np.int64)) * levels + il
-        col[h0 + np.broadcast_to(row, ok.shape)[ok], flat[ok]] = True
+        flat = (fr.astype(np.int64) * W + fc.astype(np.int64)) * levels + (il + row * (H * W * levels))
+        col[flat[ok]] = True
     counts = col.reshape(n_h, H, W, levels).sum(axis=3, dtype=np.int32)
     tops = ((counts * 255 + levels // 2) // levels).astype(np.uint8)
     return tops, vox.reshape(n_h, X, Y, Z), [near[h] for h in near_of]

@@ -132,3 +132,26 @@ def test_bench_extract_maps_warm(benchmark, scan, tmp_path, monkeypatch):
     out = benchmark(extract_maps, seq, vps, SPEC, inputs)
     benchmark.extra_info["frames"] = len(seq)
     assert len(out["ref"]) == 50
+
+
+@pytest.mark.parametrize("rotations", [1, 12, 48], ids=["K1", "K12", "K48"])
+def test_bench_rotation_search_cut(benchmark, scan, rotations):
+    """Map update + the cut of one query viewpoint at K headings (+ 2 pi k / K) in one vectorised
+    pass (extract.cut_views), per frame: the mapping-side cost of `--rotations K`. The extra
+    cost of the search is this minus K1 (describing K sets comes on top)."""
+    from lcdbench.mapping.extract import cut_views
+
+    drive = Driver(scan, 0)
+    m = drive.mapper
+
+    def frame():
+        drive()
+        T = pose_of(drive.k)
+        heads = 0.01 * drive.k + 2 * np.pi * np.arange(rotations) / rotations
+        return cut_views(m.occupied_keys(), m.origin + m.half, m.res, m.radius, T[:2, 3], heads, T[2, 3], SPEC,
+                         near_of=(0,))
+
+    tops, voxs, near = benchmark(frame)
+    benchmark.extra_info["rotations"] = rotations
+    benchmark.extra_info["real_kitti_scan"] = SCAN.exists()
+    assert tops.shape[0] == rotations and voxs.any() and len(near[0])
