@@ -10,12 +10,11 @@ is cached on disk by numba (`cache=True`), so only the first process compiles.
 
 from __future__ import annotations
 
-import os
-
 import numba as nb
 import numpy as np
 
 from lcdbench.errors import LcdError
+from lcdbench.threads import kernel_threads
 
 #: References per block (64 x 1024 float64 = 512 KiB: a few blocks fit a core's L2 cache).
 _REF_BLOCK = 64
@@ -91,10 +90,6 @@ def cityblock(query: np.ndarray, ref: np.ndarray, divisor: float = 1.0) -> np.nd
         raise LcdError(f"cityblock: need (nq, d) and (nr, d) arrays, got {q.shape} and {r.shape}")
     out = np.empty((q.shape[0], r.shape[0]), dtype=np.float32)
     if out.size:
-        limit = os.environ.get("OMP_NUM_THREADS", "")
-        threads = nb.config.NUMBA_NUM_THREADS
-        if limit.isdigit() and int(limit) > 0:
-            threads = min(threads, int(limit))
-        nb.set_num_threads(threads)
+        nb.set_num_threads(kernel_threads(nb.config.NUMBA_NUM_THREADS))
         _l1(q, r, out, float(divisor))
     return out

@@ -3,8 +3,10 @@
 Features are the flattened (num_rings, num_sectors) matrix, row-major (ring-major). The distance
 is the original's: one minus the mean cosine similarity of corresponding columns (sectors),
 counting only columns non-empty in both, minimised over all circular column shifts, so a
-rotation of the cloud about z does not change it. Computed for blocks of pairs at once as one
-matrix product of the queries' unit columns against every circularly shifted reference.
+rotation of the cloud about z does not change it. All pairs: every shift at once from the
+columns' spectra (descriptors/shift_correlation.py, numba); `align` (distance and best shift):
+for blocks of pairs as one matrix product of the queries' unit columns against every circularly
+shifted reference.
 
 Choices where the original leaves room:
 
@@ -223,11 +225,32 @@ class ScanContext(Descriptor):
         """Ring key (n, num_rings): mean height of each ring, invariant to rotation about z."""
         return self._unpack(feats).mean(axis=2)
 
+    def _all_pairs(self, query: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        """Distance (nq, nr) of every pair over every shift: the best correlation of all pairs
+        from their spectra (shift_correlation.py), divided by the common columns. Where one side
+        has no empty column the count of common columns is the other side's count at every
+        shift; only pairs where both have empty columns need the count per shift, and take the
+        direct product (_blockwise)."""
+        from .shift_correlation import max_correlation
+
+        nq, nr = len(query), len(ref)
+        if nq == 0 or nr == 0:
+            return np.empty((nq, nr), np.float64)
+        (qu, qm), (ru, rm) = self._columns(query), self._columns(ref)
+        q_full, r_full = qm.all(axis=1), rm.all(axis=1)
+        common = np.where(q_full[:, None], rm.sum(axis=1)[None, :], qm.sum(axis=1)[:, None])
+        dist = 1.0 - max_correlation(qu, ru).astype(np.float64) / np.maximum(common, 1.0)
+        np.clip(dist, 0.0, None, out=dist)
+        iq, ir = np.flatnonzero(~q_full), np.flatnonzero(~r_full)
+        if len(iq) and len(ir):
+            dist[np.ix_(iq, ir)] = self._blockwise(query[iq], ref[ir], want_shift=False)[0]
+        return dist
+
     def _distance(self, query: np.ndarray, ref: np.ndarray) -> np.ndarray:
         k = int(self.conf["ring_key_candidates"])
         nq, nr = len(query), len(ref)
         if k == 0 or k >= nr or nq == 0:
-            return self._blockwise(query, ref, want_shift=False)[0]
+            return self._all_pairs(query, ref)
         qk, rk = self.ring_keys(query), self.ring_keys(ref)
         dk = (qk * qk).sum(1)[:, None] + (rk * rk).sum(1)[None, :] - 2.0 * qk @ rk.T
         cand = np.argpartition(dk, k - 1, axis=1)[:, :k]  # (nq, k)

@@ -18,3 +18,14 @@ def one_blas_thread() -> contextlib.AbstractContextManager:
     except ImportError:
         return contextlib.nullcontext()
     return threadpool_limits(limits=1, user_api="blas")
+
+
+def kernel_threads(available: int) -> int:
+    """Threads for a compiled (numba) kernel: `available`, at most OMP_NUM_THREADS when that
+    is set (the process executor sets it in each worker, so workers do not oversubscribe)."""
+    import os
+
+    limit = os.environ.get("OMP_NUM_THREADS", "").strip()
+    if limit.isdigit() and int(limit) > 0:
+        return max(1, min(available, int(limit)))
+    return max(1, available)

@@ -82,9 +82,10 @@ def test_bench_describe_kitti_scans(benchmark, kitti_batch: MapBatch, name: str)
 @pytest.mark.parametrize("candidates", [0, 10], ids=["all-pairs", "ring-key-10"])
 def test_bench_scancontext_distance(benchmark, candidates: int) -> None:
     """Scan Context distance matrix 2000 x 2000 (every pair, every column shift, or ring-key
-    pre-selection of 10 candidates per query)."""
+    pre-selection of 10 candidates per query); target <= 1 s for all pairs. The warm-up round
+    loads (the first time: compiles) the numba kernel."""
     rng = np.random.default_rng(0)
     feats = (rng.random((2000, 1200)) * (rng.random((2000, 1200)) > 0.5) * 8).astype(np.float32)
     sc = ScanContext({"ring_key_candidates": candidates})
-    d = benchmark.pedantic(sc.distance, args=(feats, feats), rounds=3, iterations=1)
+    d = benchmark.pedantic(sc.distance, args=(feats, feats), rounds=3, iterations=1, warmup_rounds=1)
     assert d.shape == (2000, 2000) and float(np.abs(np.diag(d)).max()) < 1e-4
