@@ -23,6 +23,11 @@ really rotation invariant) are made explicit here:
     absolute value) is positive; the 3rd axis too (the frame may be a reflection). The signs
     then depend on the cloud's orientation in the sensor frame (not rotation invariant: a
     heading change of about 90 degrees or more can flip an axis).
+  On the real KITTI 00 scans (tests/test_m2dp.py::test_sign_rules_on_real_scans_turned_about_z):
+  scan 94 against scan 95 (0.5 m on) turned by 180 degrees, i.e. the place seen in the reverse
+  direction, is at distance 0.002 under `skew` (as unturned) and 0.186 under `pca`, beyond the
+  other place, scan 198 (0.043). Over 24 headings (15 degree steps) of 95, 198 and 199, `skew`
+  keeps 95 the nearest at all 24, `pca` at 12.
 - singular vectors: [u1; v1] and [-u1; -v1] are equally valid; A >= 0, so the sign with
   sum(u1) + sum(v1) >= 0 is taken (the all-non-negative Perron vector for a connected A).
 

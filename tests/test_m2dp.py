@@ -158,3 +158,35 @@ def test_runs_through_lcdbench_run(tmp_path: Path, protocol: str) -> None:
     if protocol == "revisit":
         assert result["metrics"]["n_correct"] > 0 and result["metrics"]["roc_auc"] is not None
     assert result["descriptor_conf"] == registry.load("descriptor", "m2dp").default_conf
+
+
+def test_sign_rules_on_real_scans_turned_about_z(kitti_root: Path) -> None:
+    """Scan 95 (0.5 m after 94) turned by 180 degrees about z is scan 94's place seen in the
+    reverse direction. `skew` is rotation invariant: the turn changes nothing and 95 stays
+    nearer than the other place (198). `pca` (the original's signs) depends on the heading:
+    the turn moves 95 far away, beyond 198."""
+    velo = kitti_root / "sequences" / "00" / "velodyne"
+    paths = [velo / f"{i:06d}.bin" for i in (94, 95, 198)]
+    if not all(p.exists() for p in paths):
+        pytest.skip("KITTI scans 94/95/198 of sequence 00 are not present")
+    s94, s95, s198 = (np.fromfile(p, np.float32).reshape(-1, 4) for p in paths)
+    turned = s95.copy()
+    turned[:, :2] = -s95[:, :2]
+    dist = {}
+    for rule in ("skew", "pca"):
+        m = M2DP({"sign_rule": rule})
+        f = m.describe(MapBatch.from_scans(s94, s95, turned, s198))
+        dist[rule] = m.distance(f[:1], f[1:])[0]  # to 95, turned 95, 198
+    assert dist["skew"][1] == pytest.approx(dist["skew"][0], abs=1e-4) and dist["skew"][1] < dist["skew"][2]
+    assert dist["pca"][0] < dist["pca"][2] < dist["pca"][1]
+
+
+def test_pca_sign_rule_is_matlabs_convention() -> None:
+    """Each principal axis' largest coefficient (in absolute value) is positive."""
+    p = scene(4).astype(np.float64)
+    c = p - p.mean(0)
+    data = _principal_frame(p, "pca")
+    axes = np.linalg.lstsq(c, data, rcond=None)[0]  # data = c @ axes
+    big = np.abs(axes).argmax(axis=0)
+    assert (axes[big, np.arange(3)] > 0).all()
+    np.testing.assert_allclose(np.abs(axes.T @ axes), np.eye(3), atol=1e-8)
