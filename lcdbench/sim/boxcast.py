@@ -88,23 +88,21 @@ def cast_boxes(boxes: np.ndarray, pose: np.ndarray, dirs_world: np.ndarray, elev
     o = pose[:3, 3]
     c, s = np.cos(boxes[:, 2]), np.sin(boxes[:, 2])
     ox, oy = o[0] - boxes[:, 0], o[1] - boxes[:, 1]
-    # Per box: origin in the box frame and its slabs, float32; per pair: the direction.
-    lox, loy = (c * ox + s * oy).astype(f32), (-s * ox + c * oy).astype(f32)
-    hx, hy = boxes[:, 3].astype(f32), boxes[:, 4].astype(f32)
-    z0, z1 = (boxes[:, 5] - o[2]).astype(f32), (boxes[:, 6] - o[2]).astype(f32)
-    cb, sb = c.astype(f32)[b], s.astype(f32)[b]
+    lox, loy = c * ox + s * oy, -s * ox + c * oy
+    # Per box, in its own frame: the slabs' bounds relative to the origin and the turn (one gather).
+    par = np.stack([-boxes[:, 3] - lox, boxes[:, 3] - lox, -boxes[:, 4] - loy, boxes[:, 4] - loy,
+                    boxes[:, 5] - o[2], boxes[:, 6] - o[2], c, s], axis=1).astype(f32)[b]
     d = dirs_world[r]
     dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
-    ldx = cb * dx + sb * dy
-    ldy = cb * dy - sb * dx
+    ldx = par[:, 6] * dx + par[:, 7] * dy
+    ldy = par[:, 6] * dy - par[:, 7] * dx
     tiny = f32(1e-12)
     tmin = np.full(len(r), -np.inf, f32)
     tmax = np.full(len(r), np.inf, f32)
     cos = np.zeros(len(r), f32)
-    for lo_, hi_, ld in ((-hx[b] - lox[b], hx[b] - lox[b], ldx), (-hy[b] - loy[b], hy[b] - loy[b], ldy),
-                         (z0[b], z1[b], dz)):
+    for k, ld in enumerate((ldx, ldy, dz)):
         inv = f32(1.0) / np.where(np.abs(ld) < tiny, tiny, ld)
-        ta, tb = lo_ * inv, hi_ * inv
+        ta, tb = par[:, 2 * k] * inv, par[:, 2 * k + 1] * inv
         t1 = np.minimum(ta, tb)
         enter = t1 > tmin
         tmin = np.where(enter, t1, tmin)

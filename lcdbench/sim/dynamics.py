@@ -29,7 +29,7 @@ SLOT_KERB_CAR, SLOT_LOT_CAR, SLOT_BIN, SLOT_BIKE = 0, 1, 2, 3
 #: Columns of Dynamics.slots.
 SLOT_COLS = ("cx", "cy", "yaw", "kind", "p", "gz")
 #: Epoch length (s) of slots holding cars and of slots holding small objects.
-CAR_EPOCH_S = (60.0, 400.0)
+CAR_EPOCH_S = (30.0, 200.0)
 SMALL_EPOCH_S = (20.0, 120.0)
 #: Per-epoch state columns: present, length, width, body height, top, van, paint, cabin
 #: reflectance, offset along, offset across, turn.

@@ -171,8 +171,8 @@ class LidarSim:
         refl[g] = self._ground_refl(o[0] + d_world[g, 0] * t[g], o[1] + d_world[g, 1] * t[g])
         mat = self.tri_mat[prim]
         step = np.float32(0.1)  # through a fence in one step; foliage's far side is another surface
+        cand = np.flatnonzero(self._porous[mat] & (t <= sen.max_range_m))
         for _ in range(sen.porous_passes):
-            cand = np.flatnonzero(self._porous[mat] & (t <= sen.max_range_m))
             if not len(cand):
                 break
             stop = np.where(mat[cand] == MAT_VEGETATION, np.float32(sen.vegetation_stop), np.float32(sen.fence_stop))
@@ -195,6 +195,7 @@ class LidarSim:
             if len(gg):
                 hit = rays[gg, :3] + d_world[go[gg]] * th[gg, None]
                 refl[go[gg]] = self._ground_refl(hit[:, 0], hit[:, 1])
+            cand = go[self._porous[mat[go]] & (t[go] <= sen.max_range_m)]  # the next porous surface
         if boxes is not None and len(boxes):
             tb, cb, rb = cast_boxes(boxes, pose, d_world, self._el, sen.n_azimuth, t_limit=t)
             near = np.flatnonzero(tb < t)

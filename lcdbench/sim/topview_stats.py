@@ -26,6 +26,8 @@ TOPVIEW_BINS = (1, 32, 64, 96, 128, 192, 256)
 REFL_BINS = (0.0, 0.05, 0.1, 0.2, 0.3, 0.45, 1.0)
 #: The real scans of ../shared/kitti (sequence 00): two pairs of consecutive frames.
 KITTI_PAIRS = ((94, 95), (198, 199))
+#: Simulated views compared with them (spread evenly over a sequence).
+SIM_VIEWS = 8
 
 
 class FrameList(Sequence):

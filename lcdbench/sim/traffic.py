@@ -21,7 +21,7 @@ log = logging.getLogger(__name__)
 
 #: Traffic: one candidate car per this many metres of street (before dropping those that would
 #: meet the ego car), at these speeds, this far right of the centre line.
-MOVER_EVERY_M = 90.0
+MOVER_EVERY_M = 45.0
 MOVER_SPEED_MPS = (5.0, 11.0)
 MOVER_LANE_M = (1.7, 2.1)
 #: Pedestrians: one per this many metres of street, walking these stretches at these speeds.
@@ -39,7 +39,7 @@ def lane_path(centre: np.ndarray, offset_m: float, radius_m: float = 9.0) -> np.
         path = resample(np.stack([gaussian_filter1d(path[:, k], sig, mode="nearest") for k in (0, 1)], axis=1),
                         PATH_STEP_M)
     h = headings(path)
-    xy = path + np.stack([np.sin(h), -np.cos(h)], axis=1) * offset_m
+    xy = resample(path + np.stack([np.sin(h), -np.cos(h)], axis=1) * offset_m, PATH_STEP_M)
     return np.column_stack([xy, headings(xy)])
 
 
