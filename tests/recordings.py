@@ -151,10 +151,11 @@ def _tf(ts, t: float, parent: str, child: str, T: np.ndarray, ros1: bool):
 
 
 def write_bag(path: Path, frames: Frames, ros: int = 1, storage: str = "sqlite3", poses: str = "odometry",
-              layout: str | None = None, extra_cloud_topic: bool = False, pose_rate: int = 1) -> Path:
+              layout: str | None = None, extra_cloud_topic: bool = False, pose_rate: int = 1,
+              pose_phase: float = 0.0) -> Path:
     """The frames as a bag: clouds on /velodyne_points (frame velodyne), poses as nav_msgs/Odometry
-    of base_link on /odom (`poses="odometry"`) at `pose_rate` times the scan rate (linearly
-    interpolated between frames), as /tf odom -> base_link (`"tf"`), or none (`"none"`); the
+    of base_link on /odom (`poses="odometry"`) at `pose_rate` times the scan rate (interpolated
+    between frames; `pose_phase` in (0, 1) shifts them off the scan times), as /tf odom -> base_link (`"tf"`), or none (`"none"`); the
     base_link -> velodyne extrinsic on /tf_static."""
     from rosbags.typesys import Stores, get_typestore
 
@@ -194,9 +195,10 @@ def write_bag(path: Path, frames: Frames, ros: int = 1, storage: str = "sqlite3"
         put(c_static, times[0], _tf(ts, times[0], "base_link", "velodyne", E, ros1))
         for i, t in enumerate(times):
             if c_pose is not None:
-                for k in range(pose_rate if i + 1 < len(times) else 1):
-                    tk = t + k / pose_rate * (times[i + 1] - t) if k else t
-                    Tk = _lerp(base[i], base[i + 1], k / pose_rate) if k else base[i]
+                for k in range(pose_rate if i + 1 < len(times) else (0 if pose_phase else 1)):
+                    f = (k + pose_phase) / pose_rate
+                    tk = t + f * (times[i + 1] - t) if f else t
+                    Tk = _lerp(base[i], base[i + 1], f) if f else base[i]
                     put(c_pose, tk, _odometry(ts, tk, Tk, ros1))
             if c_tf is not None:
                 put(c_tf, t, _tf(ts, t, "odom", "base_link", base[i], ros1))

@@ -217,7 +217,7 @@ class BagSequence(Sequence):
                 if c.topic not in by_type[c.msgtype]:
                     by_type[c.msgtype].append(c.topic)
             topics = sorted({c.topic for c in reader.connections})
-            clouds = by_type.get(CLOUD_TYPE, [])
+            clouds = sorted(by_type.get(CLOUD_TYPE, []))
             topic = self.opts["topic"]
             if topic is None:
                 if len(clouds) != 1:
@@ -261,7 +261,7 @@ class BagSequence(Sequence):
     def _pose_source(self, reader, src: str | None, by_type: dict[str, list[str]], topics: list[str],
                      scan_times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         tol = self.opts["tolerance"]
-        pose_topics = [t for ty in POSE_TYPES for t in by_type.get(ty, [])]
+        pose_topics = sorted(t for ty in POSE_TYPES for t in by_type.get(ty, []))
         if src is None:
             if len(pose_topics) != 1:
                 raise DataError(
@@ -327,6 +327,10 @@ class BagSequence(Sequence):
         if len(chain) == 1 or world not in chain:
             raise DataError(f"{self.bag}: /tf has no transform from {world} to the cloud frame {self.sensor_frame} "
                             f"(frames above it: {' <- '.join(chain)})")
+        links = chain[: chain.index(world)]
+        if all(f in tf.static for f in links):
+            raise DataError(f"{self.bag}: /tf has only static transforms from {world} to the cloud frame "
+                            f"{self.sensor_frame} (no motion; frames above it: {' <- '.join(chain)})")
         t_root_s, ok_s = tf.from_root(self.sensor_frame, scan_times, tol)
         t_root_w, ok_w = tf.from_root(world, scan_times, tol)
         keep = np.nonzero(ok_s & ok_w)[0]
