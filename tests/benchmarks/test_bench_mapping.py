@@ -105,6 +105,40 @@ def test_bench_pyoctomap_insert(benchmark, scan):
     benchmark.pedantic(insert, rounds=10, iterations=1, warmup_rounds=1)
 
 
+def test_bench_update_vs_pyoctomap(benchmark, scan):
+    """Our map update (insert + occupied cells) side by side with pyoctomap's insertPointCloud
+    of the same scan at the same poses (0.5 m, 30 m): the OctoMap inserts are timed before and
+    after our rounds (half each, so that a change in machine load hits both), and extra_info
+    gets both medians and their ratio (target: ours >= 15x faster)."""
+    pyoctomap = pytest.importorskip("pyoctomap")
+    import time
+
+    tree = pyoctomap.OcTree(0.5)
+    world = scan[:, :3].astype(np.float64)
+    octo_ms: list[float] = []
+
+    def octomap_inserts(ks: range) -> None:
+        for k in ks:
+            T = pose_of(k)
+            pts = world @ T[:3, :3].T + T[:3, 3]  # the transform is outside the timing
+            t0 = time.perf_counter()
+            tree.insertPointCloud(pts, T[:3, 3], max_range=30.0)
+            octo_ms.append((time.perf_counter() - t0) * 1000)
+
+    octomap_inserts(range(0, 11))  # an accumulated map, as Driver's
+    octo_ms.clear()
+    octomap_inserts(range(11, 16))
+    drive = Driver(scan, 0)
+    benchmark.pedantic(drive, rounds=30, iterations=1, warmup_rounds=2)
+    octomap_inserts(range(16, 21))
+    octo = float(np.median(octo_ms))
+    benchmark.extra_info["pyoctomap_insert_ms_median"] = round(octo, 3)
+    if benchmark.stats is not None:  # None under --benchmark-disable
+        ours = benchmark.stats.stats.median * 1000
+        benchmark.extra_info["update_ms_median"] = round(ours, 3)
+        benchmark.extra_info["speedup_vs_pyoctomap"] = round(octo / ours, 2)
+
+
 class _Repeat(PosedSequence):
     """n frames of one scan along the benchmark's trajectory."""
 
