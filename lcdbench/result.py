@@ -20,7 +20,8 @@ from .storage import atomic_savez, atomic_write_json
 SCHEMA_VERSION = 1
 RESULT_FILE = "result.json"
 ARRAYS_FILE = "arrays.npz"
-#: The per-query arrays every run saves.
+#: The per-query arrays every run saves (besides query_viewpoint and true_xy_yaw; with a rotation
+#: search, K > 1, also rotation_argmin: the heading index k of the query's maps that matched).
 ARRAY_KEYS = ("sequence", "query_index", "pred_ref", "score", "correct", "has_true_match")
 
 

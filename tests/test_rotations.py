@@ -206,3 +206,17 @@ def test_bench_grid_lists_each_k_and_invariant_descriptors_once(tmp_path: Path) 
     assert {c.rotations for c in cells if c.descriptor == "scancontext"} == {1}
     tasks = map_tasks(cells)
     assert len(tasks) == 1 and tasks[0].rotations == ((12,),)  # scancontext reads scans: no map pass
+
+
+def test_cli_options() -> None:
+    from click.testing import CliRunner
+
+    from lcdbench.cli import cli
+
+    for cmd in ("run", "bench"):
+        out = CliRunner().invoke(cli, [cmd, "--help"]).output
+        assert "--rotations" in out and "--map-frame" in out
+    res = CliRunner().invoke(cli, ["bench", "--descriptors", "sad", "--protocols", "T1_R1", "--rotations", "0,12"])
+    assert res.exit_code == 2 and "--rotations" in res.output
+    res = CliRunner().invoke(cli, ["bench", "--descriptors", "sad", "--protocols", "T1_R1", "--map-frame", "north"])
+    assert res.exit_code == 2 and "--map-frame" in res.output
