@@ -77,3 +77,6 @@ def test_folder_with_odometry_poses_says_it_is_not_ground_truth(frames: Frames, 
     data = json.loads((tmp_path / "out" / "result.json").read_text())
     assert data["dataset_notes"]["drive"]["ground_truth"] == GROUND_TRUTH_NOTE
     assert data["dataset_notes"]["drive"]["pose_source"].startswith("odometry (KISS-ICP")
+    rep = CliRunner().invoke(cli, ["report", str(tmp_path / "out"), "-o", str(tmp_path / "report" / "README.md")])
+    assert rep.exit_code == 0, rep.output
+    assert "POSES FROM ODOMETRY, NOT GROUND TRUTH" in (tmp_path / "report" / "README.md").read_text()

@@ -45,6 +45,11 @@ def header(runs: list[Result], report_command: str | None = None) -> list[str]:
         out += ["> **SIMULATED DATA.** Every number below comes from lcdbench's embedded LiDAR simulator",
                 "> (a procedural city scanned by a simulated HDL-64E), not from KITTI. The paper's numbers",
                 "> are KITTI on a Titan X and are shown only for orientation.", ""]
+    odometry = sorted({f"{i.get('dataset')} {s}" for i in infos for s, n in (i.get("dataset_notes") or {}).items()
+                       if n.get("ground_truth")})
+    if odometry:
+        out += [f"> **POSES FROM ODOMETRY, NOT GROUND TRUTH** ({', '.join(odometry)}): LiDAR odometry drifts,",
+                "> so which frames revisit a place (has_true_match, correct) is only as good as the odometry.", ""]
     rows = [
         ["dataset", ", ".join(f"{d} (SIMULATED)" if simulated and str(d).startswith("sim") else str(d) for d in datasets)],
         ["sequences", " / ".join(seqs)],
