@@ -233,9 +233,9 @@ class SequenceDistances:
 
 def _describe_sets(seq: Sequence, descriptor: Descriptor, viewpoints: dict[str, np.ndarray], sets: dict[str, Any],
                    mapper_conf: dict[str, Any] | None) -> tuple[dict[str, np.ndarray], dict[str, float], float]:
-    """Features of every named set (map sets from `sets`, viewpoints for the `scan` input), each
-    scan read once for all sets; also the describe seconds per set and the seconds spent turning
-    scans into viewpoint frames."""
+    """Features of every named set (map sets from `sets`; for the `scan` input, the viewpoints
+    in the map frame), each scan read once for all sets; also the describe seconds per set and
+    the seconds spent turning scans into viewpoint frames."""
     from .mapping.build import mapper_conf_for, scan_batch
 
     n = len(seq)
@@ -250,7 +250,7 @@ def _describe_sets(seq: Sequence, descriptor: Descriptor, viewpoints: dict[str, 
         b = min(n, a + step)
         scans = {}
         if needs_scan:
-            scans, cost = scan_batch(seq, range(a, b), viewpoints, mapper_conf)
+            scans, cost = scan_batch(seq, range(a, b), viewpoints)
             scan_cost += cost
         for name in viewpoints:
             batch = sets[name].batch(descriptor.inputs, spec, res, slice(a, b)) if name in sets else MapBatch()
@@ -273,7 +273,8 @@ def sequence_distances(
     described at their K headings (+ 2 pi k / K, cut in the mapping pass) and the distance is
     Descriptor.rotation_distance over them (by default the minimum)."""
     from .frames import TimedSequence
-    from .mapping.build import extract_view_maps, rotated_viewpoints, rotation_fraction, rotation_key
+    from .mapping.build import (extract_view_maps, frame_viewpoints, map_frame, rotated_viewpoints, rotation_fraction,
+                                rotation_key)
     from .maps import MAP_INPUTS
 
     K = effective_rotations(descriptor, rotations)
@@ -283,9 +284,10 @@ def sequence_distances(
         viewpoints["query"] = protocol.query_viewpoints(xy_yaw, seq.id)
     qname = "query" if "query" in viewpoints else "ref"
     qkeys = [rotation_key(qname, k, K) for k in range(K)]
-    all_vps = dict(viewpoints)
+    frame = map_frame(mapper_conf)
+    all_vps = {name: frame_viewpoints(v, frame) for name, v in viewpoints.items()}  # what the maps are cut at
     for k in range(1, K):
-        all_vps[qkeys[k]] = rotated_viewpoints(viewpoints[qname], rotation_fraction(k, K))
+        all_vps[qkeys[k]] = rotated_viewpoints(all_vps[qname], rotation_fraction(k, K))
     map_inputs = tuple(i for i in descriptor.inputs if i in MAP_INPUTS)
     sets: dict[str, Any] = {}
     if map_inputs:

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from lcdbench.frames import pose_xy_yaw
-from lcdbench.mapping.build import scan_batch
+from lcdbench.mapping.build import frame_viewpoints, scan_batch
+from lcdbench.descriptor import Descriptor
 from lcdbench.maps import MapBatch
 from lcdbench.pipeline import RunConfig, run
 from worlds import PosedSequence
@@ -72,7 +73,7 @@ def test_scan_in_a_perturbed_viewpoint() -> None:
     # viewpoint 1 m east, 2 m south, facing north: world (x, y) -> (y + 2, -(x - 1))
     want = np.c_[raw[:, 1] + 2.0, 1.0 - raw[:, 0], raw[:, 2]]
     np.testing.assert_allclose(out["q"].frame_scan(0)[:, :3], want, atol=1e-4)
-    world, _ = scan_batch(seq, range(1), {"q": q}, {"frame": "world"})
+    world, _ = scan_batch(seq, range(1), {"q": frame_viewpoints(q, "world")})
     np.testing.assert_allclose(world["q"].frame_scan(0)[:, :3], raw[:, :3] - [1.0, -2.0, 0.0], atol=1e-4)
 
 
@@ -97,3 +98,38 @@ def test_peers_read_scans_by_default_and_map_cells_on_request(tmp_path: Path, de
     assert not np.array_equal(on_scan.arrays["score"], on_cells.arrays["score"])
     data = json.loads((tmp_path / "s" / "result.json").read_text())
     assert data["descriptor_conf"]["input"] == "scan" and data["rotations"] == 1
+
+
+class _FirstPoint(Descriptor):
+    """A scan descriptor that is not rotation invariant: the first return's x, y."""
+
+    name = "test-first-point"
+    inputs = ("scan",)
+
+    def _describe(self, maps: MapBatch) -> np.ndarray:
+        return np.stack([maps.frame_scan(k)[0, :2] for k in range(len(maps))])
+
+    def _rotation_distance(self, query: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        self.seen = query
+        return super()._rotation_distance(query, ref)
+
+
+@pytest.mark.parametrize("frame", ["heading", "world"])
+def test_rotation_search_turns_the_scan_in_either_frame(frame: str) -> None:
+    """With K = 4 the queries' scans are turned by k * 90 degrees from the map frame's heading;
+    a scan descriptor that is not invariant then finds the unturned reference at distance 0."""
+    from lcdbench.pipeline import sequence_distances
+    from lcdbench.protocol import load_protocol
+
+    poses = np.stack([pose(0.0, t=(3.0 * i, 0.0, 1.7)) for i in range(3)])
+    seq = ScanSequence(poses)
+    proto = load_protocol("T0_R0")  # query = reference viewpoints; the search turns them
+    d = _FirstPoint()
+    sd = sequence_distances(seq, proto, d, {"frame": frame} if frame == "world" else None, rotations=4)
+    np.testing.assert_allclose(np.diag(sd.dist), 0.0, atol=1e-6)
+    x, y = d.seen[0, :, 0], d.seen[0, :, 1]
+    # turning the viewpoint by +90 degrees turns the points by -90: (x, y) -> (y, -x)
+    np.testing.assert_allclose(d.seen[1], np.c_[y, -x], atol=1e-4)
+    np.testing.assert_allclose(d.seen[2], np.c_[-x, -y], atol=1e-4)
+    assert (np.diag(sd.rotation_argmin) == 0).all()
+    assert sd.rotations == 4

@@ -221,15 +221,13 @@ def extract_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spec: Ma
     return {name: s.batch(tuple(inputs), spec, res) for name, s in sets.items()}
 
 
-def scan_batch(sequence: Sequence, frames: range, viewpoints: dict[str, np.ndarray],
-               mapper_conf: dict | None = None) -> tuple[dict[str, MapBatch], float]:
-    """The `scan` input of `frames` for every viewpoint set (name -> (n, 3) x, y, heading):
-    each raw scan is read once and expressed in each set's viewpoint frame (the map frame of
-    `mapper_conf` applies), at the sensor height of the frame's true pose. Also returns the
+def scan_batch(sequence: Sequence, frames: range, viewpoints: dict[str, np.ndarray]) -> tuple[dict[str, MapBatch], float]:
+    """The `scan` input of `frames` for every viewpoint set (name -> (n, 3) x, y, heading, the
+    map frame already applied: frame_viewpoints): each raw scan is read once and expressed in
+    each set's viewpoint frame, at the sensor height of the frame's true pose. Also returns the
     seconds spent turning scans into viewpoint frames (reading apart)."""
-    frame = map_frame(mapper_conf)
     poses = np.asarray(sequence.poses, np.float64)
-    vps = {name: frame_viewpoints(np.asarray(v, np.float64), frame) for name, v in viewpoints.items()}
+    vps = {name: np.asarray(v, np.float64) for name, v in viewpoints.items()}
     parts: dict[str, list[np.ndarray]] = {name: [] for name in vps}
     cost = 0.0
     for i in frames:
