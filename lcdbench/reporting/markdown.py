@@ -1,4 +1,5 @@
-"""The markdown report: header, the paper's tables side by side with ours, figure links."""
+"""The markdown report: header, the paper grid with the paper's tables side by side with ours,
+the sections of reporting.sections, timings, figure links."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from ..protocol import PAPER_PROTOCOLS, Protocol, ProtocolFamily
 from ..result import Result
 from . import grid, sections
 from .collect import ORACLE_LABEL
+
 
 def _paper_table(table: dict[str, dict[str, float]], descs: list[str], scale: float, digits: int) -> str | None:
     descs = list(dict.fromkeys(d.split(" ")[0] for d in descs))
