@@ -267,6 +267,9 @@ def load_protocol(name: str, extra: tuple[str | Path, ...] = ()) -> Protocol:
     parsed = parse_protocol_name(name)
     if parsed is not None:
         return parsed
+    if name in available_families(extra):
+        raise ConfigError(f"{name!r} is a protocol family, not one protocol: run its members with "
+                          f"`lcdbench bench --protocols {name}` (lcdbench list shows them)")
     known = sorted(files)
     raise ConfigError(
         f"unknown protocol {name!r}{closest(name, known)}; known: {', '.join(known)} "

@@ -46,6 +46,11 @@ def test_families_combine_with_names_each_protocol_once() -> None:
     assert noisy.is_noisy and load_protocol("revisit_d3_T2_R0.5").d_thresh_m == 3.0
 
 
+def test_a_family_is_not_one_protocol() -> None:
+    with pytest.raises(ConfigError, match="protocol family.*bench --protocols sweep-heading"):
+        load_protocol("sweep-heading")
+
+
 def test_bench_grid_of_a_family(tmp_path: Path) -> None:
     from lcdbench import bench
 
