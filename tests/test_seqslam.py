@@ -248,7 +248,7 @@ def test_registered_and_defaults() -> None:
         "score": "ratio",
     }
     # OpenSeqSLAM's five velocities 0.8 .. 1.2 give five distinct trajectories.
-    assert len(m.chains) == 5
+    assert len(m.rel) == 5
 
 
 # -- windows in metres, score definitions -------------------------------------------------
@@ -409,3 +409,24 @@ def test_agrees_with_plain_openseqslam_matches_with_its_defaults():
     interior = [N for N, (ref, _) in want.items() if 10 <= ref < D.shape[1] - 10]
     assert len(interior) > 30
     assert all(got.pred_ref[N] == want[N][0] == N + 5 for N in interior)
+
+
+@pytest.mark.parametrize("conf", [{}, {"causal": True}, {"contrast_window": 0, "ds": 7}])
+def test_threads_do_not_change_the_result(monkeypatch: pytest.MonkeyPatch, conf: dict) -> None:
+    """Runs of blocks in threads (every split, one block each up to one run) give the same bits."""
+    import lcdbench.matchers.seqslam as mod
+
+    rng = np.random.default_rng(11)
+    n = 150  # 10 blocks of 16, the last one partial
+    ref = np.cumsum(rng.normal(size=(n, 8)), 0)
+    D = np.abs((ref + rng.normal(size=ref.shape))[:, None, :] - ref[None, :, :]).sum(-1).astype(np.float32)
+    mask = np.arange(n)[None, :] < np.arange(n)[:, None] - 20
+    monkeypatch.setattr(mod, "kernel_threads", lambda available: 1)
+    single = [OpenSeqSLAM(conf).match(D, allowed) for allowed in (None, mask)]
+    monkeypatch.setattr(mod, "_MIN_BLOCKS_PER_THREAD", 1)
+    for threads in (2, 3, 7, 10):
+        monkeypatch.setattr(mod, "kernel_threads", lambda available, t=threads: t)
+        for allowed, want in zip((None, mask), single):
+            got = OpenSeqSLAM(conf).match(D, allowed)
+            np.testing.assert_array_equal(got.pred_ref, want.pred_ref)
+            np.testing.assert_array_equal(got.score, want.score)

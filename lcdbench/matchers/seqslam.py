@@ -80,25 +80,33 @@ matched; it does enter the scores.
 
 Implementation: blocks of query rows; per block the enhanced rows are computed (window
 statistics in float64 from power-of-two partial sums, values in float32) into a rolling
-buffer, and the trajectory costs of all anchors are sums of shifted float32 slices of it, the
-partial sums shared between velocities whose trajectories coincide near the anchor. No
-(n_query, n_ref) intermediate is allocated beyond the input.
+buffer, and the trajectory costs of all anchors are sums of shifted float32 slices of it,
+added in a compiled loop (`seqslam_kernel.py`, numba, without the GIL). The blocks are split
+into one run of consecutive blocks per core (at most OMP_NUM_THREADS), each run in a thread
+with its own buffer; every row is enhanced and every cost summed exactly as in a single run,
+so the result does not depend on the split. No (n_query, n_ref) intermediate is allocated
+beyond the input.
 """
 
 from __future__ import annotations
 
 import logging
+import os
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
 
 from ..errors import ConfigError, LcdError
 from ..matcher import MatchGeometry, Matcher, Matches
+from ..threads import kernel_threads
 
 log = logging.getLogger(__name__)
 
 #: Query rows per block (sized so that one block's arrays stay in the CPU cache).
 _BLOCK_ROWS = 16
+#: Blocks a thread gets at least (below that, threads cost more than they save).
+_MIN_BLOCKS_PER_THREAD = 8
 #: Standard deviation, relative to the row's largest magnitude, below which a contrast window
 #: counts as flat (z = 0): well above float64 rounding, far below real variation in float32 data.
 _FLAT_STD = 1e-5
@@ -286,15 +294,16 @@ class SeqSLAM(Matcher):
         self.rel = offsets - offsets[:, c : c + 1]  # reference offset from the anchor, per k
         self.pad_left = int(max(0, -self.rel.min()))
         self.pad_right = int(max(0, self.rel.max()))
-        # Each trajectory as two chains of (k, offset) terms walked outward from the anchor, so
-        # that velocities sharing the inner part of a chain share its partial sums.
-        self.chains = [
-            (
-                tuple((kk, int(rel[kk])) for kk in range(c, -1, -1)),
-                tuple((kk, int(rel[kk])) for kk in range(c + 1, self.ds + 1)),
-            )
-            for rel in self.rel
-        ]
+        # Each trajectory as two chains of (k, offset) terms walked outward from the anchor: per
+        # velocity the window rows and offsets of the left chain's terms, then the right chain's,
+        # and the two lengths.
+        n = len(self.rel)
+        self.terms = (
+            np.concatenate([np.arange(c, -1, -1), np.arange(c + 1, self.ds + 1)])[None, :].repeat(n, 0),
+            np.concatenate([self.rel[:, c::-1], self.rel[:, c + 1 :]], axis=1).astype(np.int64),
+            np.full(n, c + 1, np.int64),
+            np.full(n, self.ds + 1, np.int64),
+        )
 
     def _prepare(self, geometry: MatchGeometry | None) -> None:
         self._geometry = geometry
@@ -332,46 +341,15 @@ class SeqSLAM(Matcher):
         padded: np.ndarray,
         b: int,
         nr: int,
-        bufs: list[list[np.ndarray]],
+        scratch: tuple[np.ndarray, np.ndarray],
         total: np.ndarray,
-        tmp: np.ndarray,
     ) -> np.ndarray:
         """Cost (b, nr) of every anchor for the first b queries of the rolling buffer `padded`
         (its row k + i holds window frame k of query i), the minimum over velocities; written
-        into `total`."""
+        into `total`. Each chain is summed outward from the anchor (seqslam_kernel.py)."""
+        from .seqslam_kernel import trajectory_costs
 
-        def term(k: int, rel: int) -> np.ndarray:
-            col = self.pad_left + rel
-            return padded[k : k + b, col : col + nr]
-
-        paths: list[list[tuple[tuple[int, int], np.ndarray]]] = [[], []]
-        total = total[:b]
-        tmp = tmp[:b]
-        for i, chains in enumerate(self.chains):
-            sums = []
-            for side, chain in enumerate(chains):
-                path = paths[side]
-                keep = 0
-                while keep < len(path) and keep < len(chain) and path[keep][0] == chain[keep]:
-                    keep += 1
-                del path[keep:]
-                for depth in range(keep, len(chain)):
-                    t = term(*chain[depth])
-                    if depth == 0:
-                        acc = t
-                    else:
-                        acc = np.add(path[-1][1], t, out=bufs[side][depth][:b])
-                    path.append((chain[depth], acc))
-                sums.append(path[-1][1] if path else None)
-            left, right = sums
-            target = total if i == 0 else tmp
-            if right is None:
-                np.copyto(target, left)
-            else:
-                np.add(left, right, out=target)
-            if i:
-                np.minimum(total, tmp, out=total)
-        return total
+        return trajectory_costs(padded, b, nr, self.pad_left, self.terms, total, scratch)
 
     def _fill(
         self, dist: np.ndarray, allowed: np.ndarray | None, present: np.ndarray, p0: int, rows: np.ndarray
@@ -400,6 +378,35 @@ class SeqSLAM(Matcher):
         mid[~present[lo:hi]] = 0.0
         return m
 
+    def _match_rows(self, dist: np.ndarray, allowed: np.ndarray | None, present: np.ndarray, q_lo: int,
+                    q_hi: int, half: int, spatial: dict[str, Any], outs: tuple[np.ndarray, np.ndarray, np.ndarray],
+                    lone_rows: dict[int, np.ndarray]) -> float:
+        """Best anchor, its cost and the second best cost (into `outs`) of queries q_lo..q_hi
+        (q_lo a multiple of the block size), block by block; queries without a finite
+        trajectory keep their enhanced row in `lone_rows`. Returns the minimum of step 1 over
+        the rows it enhanced."""
+        nr = dist.shape[1]
+        c, ds, B = self.centre, self.ds, _BLOCK_ROWS
+        best, best_val, second = outs
+        width = self.pad_left + nr + self.pad_right
+        # A rolling window of padded rows: block q0 needs padded rows q0 .. q0 + B + ds - 1.
+        window = np.empty((B + ds, width), dtype=np.float32)
+        gmin = self._fill(dist, allowed, present, q_lo, window)
+        scratch = (np.empty(nr, np.float32), np.empty(nr, np.float32))
+        total = np.empty((B, nr), np.float32)
+        for q0 in range(q_lo, q_hi, B):
+            if q0 > q_lo:
+                window[:ds] = window[B : B + ds]
+                gmin = min(gmin, self._fill(dist, allowed, present, q0 + ds, window[ds:]))
+            b = min(B, q_hi - q0)
+            cost = self._block_costs(window, b, nr, scratch, total)
+            bb, bv, sv = _best_and_second(cost, half, **spatial)
+            best[q0 : q0 + b], best_val[q0 : q0 + b], second[q0 : q0 + b] = bb, bv, sv
+            for i in np.nonzero(present[q0 : q0 + b] & ~np.isfinite(bv))[0]:
+                # No finite trajectory: keep the query's own enhanced row for the fallback.
+                lone_rows[q0 + int(i)] = window[c + i, self.pad_left : self.pad_left + nr].copy()
+        return gmin
+
     def _match(self, dist: np.ndarray, allowed: np.ndarray | None) -> Matches:
         dist = np.asarray(dist)
         nq, nr = dist.shape
@@ -416,14 +423,6 @@ class SeqSLAM(Matcher):
             return Matches(pred, score)
 
         c, ds, B = self.centre, self.ds, _BLOCK_ROWS
-        width = self.pad_left + nr + self.pad_right
-        # A rolling window of padded rows: block q0 needs padded rows q0 .. q0 + B + ds - 1.
-        window = np.empty((B + ds, width), dtype=np.float32)
-        gmin = self._fill(dist, allowed, present, 0, window)
-        n_bufs = max(len(ch) for pair in self.chains for ch in pair)
-        bufs = [[np.empty((B, nr), np.float32) for _ in range(n_bufs)] for _ in range(2)]
-        total = np.empty((B, nr), np.float32)
-        tmp = np.empty((B, nr), np.float32)
         best = np.empty(nq, dtype=np.int64)
         best_val = np.empty(nq)
         second = np.empty(nq)
@@ -432,17 +431,21 @@ class SeqSLAM(Matcher):
         spatial = {}
         if self.score_kind == "ratio_dthresh":
             spatial = {"ref_xy": np.asarray(self._geometry.ref_xy, np.float64), "radius_m": self._exclusion_m()}
-        for q0 in range(0, nq, B):
-            if q0:
-                window[:ds] = window[B : B + ds]
-                gmin = min(gmin, self._fill(dist, allowed, present, q0 + ds, window[ds:]))
-            b = min(B, nq - q0)
-            cost = self._block_costs(window, b, nr, bufs, total, tmp)
-            bb, bv, sv = _best_and_second(cost, half, **spatial)
-            best[q0 : q0 + b], best_val[q0 : q0 + b], second[q0 : q0 + b] = bb, bv, sv
-            for i in np.nonzero(present[q0 : q0 + b] & ~np.isfinite(bv))[0]:
-                # No finite trajectory: keep the query's own enhanced row for the fallback.
-                lone_rows[q0 + int(i)] = window[c + i, self.pad_left : self.pad_left + nr].copy()
+        # Runs of whole blocks, one per thread; every block is computed as in a single run
+        # (rows are enhanced independently), so the result does not depend on the split.
+        n_blocks = -(-nq // B)
+        runs = min(kernel_threads(os.cpu_count() or 1), max(1, n_blocks // _MIN_BLOCKS_PER_THREAD))
+        edges = [B * (n_blocks * k // runs) for k in range(runs)] + [nq]
+
+        def run(k: int) -> float:
+            return self._match_rows(dist, allowed, present, edges[k], edges[k + 1], half, spatial,
+                                    (best, best_val, second), lone_rows)
+
+        if runs == 1:
+            gmin = run(0)
+        else:
+            with ThreadPoolExecutor(runs) as pool:
+                gmin = min(pool.map(run, range(runs)))
 
         # The shift of step 1 (minimum 0) adds -gmin per query frame present in the window.
         cum = np.concatenate([[0], np.cumsum(present)])
