@@ -126,3 +126,20 @@ def test_report_bound_equals_a_run_under_the_oracle_matcher(tmp_path: Path) -> N
     assert "## Protocol ceiling (upper bound)" in text and f"**{ORACLE_LABEL}**" in text
     cap = f"`T10_R0.1` {100 * bound['top1_correct_mean']:.1f}%"
     assert cap in text
+
+
+def test_sequence_matching_is_not_capped_alike() -> None:
+    """The oracle's geometric distances through `nearest` reproduce the single-frame cap exactly;
+    through `seqslam` the independent per-frame noise averages out and the cap is gone."""
+    from lcdbench.reporting.ceiling import oracle_arrays, through_matcher
+    from lcdbench.result import Result
+
+    p = load_protocol("T10_R0")
+    true = _track(400, 0.3)
+    arrays = {"sequence": np.array(["00"] * 400), "query_index": np.arange(400), "true_xy_yaw": true,
+              "query_viewpoint": p.query_viewpoints(true, "00")}
+    bound = Result({"protocol": p.name, "config": {"protocol": p.to_dict()}}, {}, {}, {}, oracle_arrays(p, arrays))
+    frame_cap = bound.arrays["correct"].mean()
+    assert 0.45 < frame_cap < 0.65
+    assert through_matcher(bound, "nearest") == frame_cap
+    assert through_matcher(bound, "seqslam") > 0.95

@@ -47,7 +47,8 @@ def make_report(paths: list[str | Path], output: str | Path, fmt: str = "md", fi
         return output
     from .figures import auc_bars, pr_curves
     from .markdown import render
-    from .sections import layout
+    from .ceiling import through_matcher
+    from .sections import CAP_SHOWN, layout
     from .sweeps import sweep_curves, sweep_figure
 
     protocols = {r.info["protocol"]: run_protocol(r.info) for r in everything}
@@ -67,8 +68,14 @@ def make_report(paths: list[str | Path], output: str | Path, fmt: str = "md", fi
                                                      output.parent, simulated)[0]
         for fn in sample_figures or []:
             made += fn(output.parent, runs)
+    # where the single-frame bound is below 100%, the same geometric distances through SeqSLAM
+    seq_caps: dict[str, list[float]] = {}
+    for b in bounds:
+        n_true = b.metrics.get("n_true") or 0
+        if n_true and b.metrics["n_correct"] / n_true < CAP_SHOWN:
+            seq_caps.setdefault(b.info["protocol"], []).append(through_matcher(b, "seqslam"))
     text = render(runs, agg, made, notes=notes, report_command=command, protocols=protocols, families=families,
-                  sweep_figs=sweep_figs, long=long)
+                  sweep_figs=sweep_figs, long=long, seq_caps=seq_caps)
     atomic_write_bytes(output, text.encode())
     log.info("wrote %s with %d figures", output, len(made) + len(sweep_figs))
     return output

@@ -114,3 +114,26 @@ def oracle_runs(runs: list[Result]) -> list[Result]:
                         proto, len(sigs), ", ".join(f"{k}: {n}" for k, n in best[1]))
         out += [_oracle_result(r) for _, r in sorted(sigs[best].items())]
     return out
+
+
+def through_matcher(bound: Result, matcher: str = "seqslam") -> float:
+    """Fraction of queries with a true match whose pick is correct when the oracle's geometric
+    distances (query viewpoint to true reference position) go through `matcher` at its defaults
+    instead of being picked frame by frame: the ceiling of that matcher under the protocol."""
+    from .. import registry
+    from ..matcher import MatchGeometry
+
+    protocol = run_protocol(bound.info)
+    a = bound.arrays
+    n_correct = n_true = 0
+    for s in dict.fromkeys(a["sequence"].tolist()):
+        k = a["sequence"] == s
+        true, vp = a["true_xy_yaw"][k][:, :2], a["query_viewpoint"][k][:, :2]
+        dist = np.sqrt(((vp[:, None, :] - true[None, :, :]) ** 2).sum(-1))
+        allowed = protocol.candidates(len(true))
+        m = registry.create("matcher", matcher).match(dist, allowed, MatchGeometry(true, vp, protocol.d_thresh_m))
+        ok = m.pred_ref >= 0
+        correct = protocol.is_correct(a["true_xy_yaw"][k], m.pred_ref) & ok
+        n_correct += int(correct.sum())
+        n_true += int(((protocol.true_matches(a["true_xy_yaw"][k]) & ok) | correct).sum())
+    return n_correct / n_true if n_true else float("nan")

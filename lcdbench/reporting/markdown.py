@@ -87,12 +87,13 @@ def header(runs: list[Result], report_command: str | None = None) -> list[str]:
 def render(runs: list[Result], agg, figures: list[tuple[str, str]], notes: str | None = None,
            report_command: str | None = None, protocols: dict[str, Protocol] | None = None,
            families: dict[str, ProtocolFamily] | None = None, sweep_figs: dict[str, tuple[str, str]] | None = None,
-           long=None) -> str:
+           long=None, seq_caps: dict[str, list[float]] | None = None) -> str:
     """The whole markdown report; `figures` are (caption, relative path) pairs, `notes` the
     author's discussion placed after the header. `runs` are the runs the report was made from
     (the upper-bound rows of `agg` are derived from them, reporting.ceiling); `protocols` maps
     protocol names to the runs' protocols, `families` gives the sweeps, `sweep_figs` their
-    figures by family name and `long` the per-run table (for the cost of rotation search)."""
+    figures by family name, `long` the per-run table (for the cost of rotation search) and
+    `seq_caps` the upper bound through SeqSLAM per protocol and seed (reporting.ceiling)."""
     protocols = protocols or {}
     lay = sections.layout(agg, protocols, families or {})
     descs = lay.plain
@@ -134,7 +135,7 @@ def render(runs: list[Result], agg, figures: list[tuple[str, str]], notes: str |
     out += sections.robustness_section(agg, lay, sweep_figs or {}, ours, seeds_note)
     if long is not None and lay.sweeps:
         out += sections.cost_section(long, lay, "###")
-    out += sections.ceiling_section(agg, protocols, ours)
+    out += sections.ceiling_section(agg, protocols, ours, seq_caps or {})
     timed = lay.main_protos + lay.revisit_protos
     out += section("Feature inference time, ms per frame (Table III)", "descriptor_ms_per_frame", 1, 2,
                    "Batched, wall clock, on the machine above", lay.plain, timed)

@@ -19,6 +19,8 @@ from .collect import ORACLE_LABEL
 from .grid import cell, label_parts, md_table, order_protocols, order_rows, pivot
 from .sweeps import Sweep, drawn_sweeps
 
+#: Protocols whose single-frame upper bound is below this fraction have their cap stated.
+CAP_SHOWN = 0.995
 #: The metric tables of the variant, revisit and sweep sections: column, title, scale, digits.
 COMPACT_METRICS = (
     ("recall_paper", "Recall at 100% precision, paper convention, percent", 100, 1),
@@ -138,13 +140,16 @@ def robustness_section(agg, lay: Layout, sweep_figs: dict[str, tuple[str, str]],
     return out
 
 
-def ceiling_section(agg, protocols: dict[str, Protocol], ours: str) -> list[str]:
+def ceiling_section(agg, protocols: dict[str, Protocol], ours: str,
+                    seq_caps: dict[str, list[float]] | None = None) -> list[str]:
     """The upper bound per protocol: its fraction of correct picks, the cap on the strict recall
-    of a single-frame matcher, beside the best row's strict recall at 100% precision."""
+    of a single-frame matcher, beside the best row's strict recall at 100% precision and, where
+    the cap is below 100%, the same geometric distances through SeqSLAM (`seq_caps`, per seed)."""
     ora = agg[agg["descriptor"] == ORACLE_LABEL]
     if ora.empty:
         return []
-    rows, capped = [], []
+    seq_caps = seq_caps or {}
+    rows, capped, through = [], [], []
     for p in order_protocols(list(ora["protocol"])):
         r = next(ora[ora["protocol"] == p].itertuples())
         proto = protocols.get(p)
@@ -155,12 +160,21 @@ def ceiling_section(agg, protocols: dict[str, Protocol], ours: str) -> list[str]
         best = others.loc[others["recall_strict_mean"].idxmax()] if len(others) else None  # ties: table order
         best_text = "—" if best is None else (f"{cell(best.recall_strict_mean, best.recall_strict_std, best.n_seeds, 100, 1)}"
                                                f" ({best.descriptor})")
-        rows.append([p, *fields, cell(r.top1_correct_mean, r.top1_correct_std, r.n_seeds, 100, 1), best_text,
-                     str(r.n_seeds)])
-        if np.isfinite(r.top1_correct_mean) and r.top1_correct_mean < 0.995:
+        seq = seq_caps.get(p)
+        seq_text = "—" if not seq else cell(float(np.mean(seq)), float(np.std(seq, ddof=1)) if len(seq) > 1
+                                             else float("nan"), len(seq), 100, 1)
+        rows.append([p, *fields, cell(r.top1_correct_mean, r.top1_correct_std, r.n_seeds, 100, 1), seq_text,
+                     best_text, str(r.n_seeds)])
+        if np.isfinite(r.top1_correct_mean) and r.top1_correct_mean < CAP_SHOWN:
             capped.append(f"`{p}` {100 * r.top1_correct_mean:.1f}%")
-    cap = ("Strict recall is capped by the protocol, not the descriptor, under " + ", ".join(capped) + "."
-           if capped else "No protocol here caps the strict recall below 99.5%.")
+            if seq:
+                through.append(f"`{p}` {100 * float(np.mean(seq)):.1f}%")
+    cap = ("The strict recall of a single-frame matcher is capped by the protocol, not the descriptor, under "
+           + ", ".join(capped) + "." if capped else "No protocol here caps the strict recall below 99.5%.")
+    if through:
+        cap += (" A sequence matcher is not capped alike: the same geometric distances (query viewpoint to true "
+                "reference position) through `seqslam` at its defaults pick a correct reference for "
+                + ", ".join(through) + " of the queries, because the noise is drawn independently per frame.")
     return ["## Protocol ceiling (upper bound)", "",
             f"The **{ORACLE_LABEL}** row in every table is not a method: for each query it picks the candidate "
             "reference whose true position is nearest the viewpoint the query map was cut at, what a descriptor "
@@ -169,11 +183,11 @@ def ceiling_section(agg, protocols: dict[str, Protocol], ours: str) -> list[str]
             "saved viewpoints). Under translation noise that reference is often farther than d_thresh from the "
             "query's true position, so even the oracle is counted wrong: its fraction of correct picks, which is "
             "its strict recall at 100% precision, is the most a single-frame matcher can reach under the "
-            "protocol. Sequence matching can exceed it, because the noise is drawn independently per frame. "
-            + cap, "",
+            "protocol. " + cap, "",
             f"{ours}, mean ± std over the noise seeds:", "",
             md_table(["protocol", "mode", "T (m)", "R (rad)", "d_thresh (m)", "cap: oracle correct, %",
-                      "best row: strict recall at 100% precision, %", "seeds"], rows), ""]
+                      "oracle distances through seqslam: correct, %", "best row: strict recall at 100% precision, %",
+                      "seeds"], rows), ""]
 
 
 def cost_section(df, lay: Layout, level: str = "##") -> list[str]:
