@@ -160,20 +160,51 @@ def _bars(n: int, seed: int = 0) -> np.ndarray:
 
 
 def test_bigan_reconstructs_shifted_bars_better_than_their_mean(tmp_path, objective="ali"):
-    """The test that would have caught the collapse: 125 steps on shifted bars must reconstruct
-    them better than their mean image does, and each bar must retrieve itself."""
+    """The test that would have caught the collapse: 250 steps of the default recipe on shifted
+    bars must reconstruct them better than their mean image does, and each bar must retrieve
+    itself."""
     from lcdbench.descriptors.bigan.heldout import heldout_quality
 
     top = _bars(40)
     train_idx = np.arange(0, 40, 1)
     vox = np.zeros((40, 32, 32, 16), bool)
     data = TrainingSet(top_view=top[train_idx], voxels=vox[train_idx], data_hash="bars")
-    tr = Trainer(TrainConfig("2d", epochs=25, batch_size=8, seed=0, width=0.5, objective=objective), data, tmp_path)
+    tr = Trainer(TrainConfig("2d", epochs=50, batch_size=8, seed=0, width=0.5, objective=objective), data, tmp_path)
     tr.fit()
     m = tr.models["2d"]
     q = heldout_quality("2d", m.encoder, m.decoder, top, top)
     assert q["recon_mae"] < 0.9 * q["mean_image_mae"], q
     assert q["self_retrieval"] >= 0.5, q
+
+
+def test_loss_weights_capped_with_mean_one_and_order_kept():
+    w = rw.softmax_weights(np.r_[np.full(5, 40.0), np.zeros(995)])
+    assert (w * 1000).max() > 1000 / 5 - 1  # the five planted samples hold almost everything
+    lw = rw.loss_weights(w, cap=5.0)
+    assert lw.max() <= 5.0 + 1e-9 and abs(lw.mean() - 1.0) < 1e-9
+    np.testing.assert_array_equal(np.argsort(-lw, kind="stable")[:5], np.arange(5))
+    np.testing.assert_allclose(rw.loss_weights(np.full(10, 0.1)), np.ones(10))
+
+
+def test_cosine_schedule_and_gradient_clip_act(tmp_path):
+    cfg = TrainConfig("2d", epochs=3, batch_size=4, seed=0, grad_clip=1e-3)
+    assert [round(cfg.lr_factor(e), 6) for e in range(3)] == [1.0, 0.55, 0.1]
+    assert TrainConfig("2d", epochs=3, lr_schedule="constant").lr_factor(2) == 1.0
+    tr = Trainer(cfg, _data(8), tmp_path)
+    tr.fit()
+    assert [r["lr_factor"] for r in tr.history] == [cfg.lr_factor(e) for e in range(3)]
+    assert tr.opt_eg["2d"].param_groups[0]["lr"] == pytest.approx(cfg.lr * 0.1)
+    assert tr.opt_d["2d"].param_groups[0]["lr"] == pytest.approx(cfg.d_lr * 0.1)
+    assert tr.history[0]["2d_eg_grad_norm"] > 1e-3  # the norm before the clip is what is logged
+    from lcdbench.descriptors.bigan.objectives import _update
+
+    p = torch.nn.Parameter(torch.zeros(3))
+    opt = torch.optim.SGD([p], lr=1.0)
+    norm = _update(opt, (p * torch.tensor([300.0, 400.0, 0.0])).sum(), grad_clip=2.0)
+    assert norm == pytest.approx(500.0)
+    np.testing.assert_allclose(p.detach().numpy(), [-1.2, -1.6, 0.0], rtol=1e-6)
+    with pytest.raises(ConfigError):
+        TrainConfig("2d", w_cap=0.5)
 
 
 def test_resume_refuses_other_config(tmp_path):

@@ -16,6 +16,9 @@ En + De on the non-saturating form, joint D only), kept for comparison.
 
 `weights` (optional, (n,) mean 1) are Algorithm 1's per-sample weights: they scale every term
 that belongs to a data sample x (the pair (x, En(x)), D_X(x), D_Z(En(x)), |x - De(En(x))|).
+
+`grad_clip` (> 0) clips the global gradient norm of each update (0 = off); the norm before
+clipping is returned (`d_grad_norm`, `eg_grad_norm`) so the loss curves show spikes.
 """
 
 from __future__ import annotations
@@ -47,25 +50,33 @@ def _l1(a: torch.Tensor, b: torch.Tensor, weights: torch.Tensor | None = None) -
     return _mean((a - b).abs().flatten(1).mean(1), weights)
 
 
+def _update(opt, loss: torch.Tensor, grad_clip: float = 0.0) -> float:
+    """zero_grad, backward, clip the global norm (if grad_clip > 0), step; the norm before clipping."""
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    params = [p for g in opt.param_groups for p in g["params"] if p.grad is not None]
+    norm = torch.nn.utils.clip_grad_norm_(params, grad_clip if grad_clip > 0 else float("inf"))
+    opt.step()
+    return float(norm)
+
+
 def familiarity(objective: str, score: torch.Tensor) -> torch.Tensor:
     """D(x, En(x)) as Algorithm 1 reads it, in [0, 1]: sigmoid of the logit (bce), or the
     least-squares score clamped to [0, 1] (ali; 1 = looks like data)."""
     return torch.sigmoid(score) if objective == "bce" else score.clamp(0.0, 1.0)
 
 
-def step_bce(m: BiGAN, opt_d, opt_eg, x, z, weights=None, **_: object) -> dict[str, float]:
+def step_bce(m: BiGAN, opt_d, opt_eg, x, z, weights=None, grad_clip: float = 0.0, **_: object) -> dict[str, float]:
     """One D ascent, then one joint En + De (non-saturating) step."""
     ez, gx = m.encoder(x), m.decoder(z)
     loss_d = _bce(m.disc(x, ez.detach()), 1.0, weights) + _bce(m.disc(gx.detach(), z), 0.0)
-    opt_d.zero_grad(set_to_none=True)
-    loss_d.backward()
-    opt_d.step()
+    d_norm = _update(opt_d, loss_d, grad_clip)
     real, fake = m.disc(x, ez), m.disc(gx, z)
     loss_eg = _bce(real, 0.0, weights) + _bce(fake, 1.0)
-    opt_eg.zero_grad(set_to_none=True)
-    loss_eg.backward()
-    opt_eg.step()
+    eg_norm = _update(opt_eg, loss_eg, grad_clip)
     return {
+        "d_grad_norm": d_norm,
+        "eg_grad_norm": eg_norm,
         "d_loss": float(loss_d.detach()),
         "eg_loss": float(loss_eg.detach()),
         "d_real": float(torch.sigmoid(real.detach()).mean()),
@@ -75,7 +86,7 @@ def step_bce(m: BiGAN, opt_d, opt_eg, x, z, weights=None, **_: object) -> dict[s
 
 def step_ali(
     m: BiGAN, opt_d, opt_eg, x, z, weights=None, cycle_weight: float = 0.5, side_weight: float = 1.0,
-    gen_updates: int = 1, latent_cycle_weight: float = 0.5,
+    gen_updates: int = 1, latent_cycle_weight: float = 0.5, grad_clip: float = 0.0,
 ) -> dict[str, float]:
     """One update of D, D_X, D_Z, then `gen_updates` En + De updates (module docstring)."""
     ez, gx = m.encoder(x), m.decoder(z)
@@ -84,22 +95,20 @@ def step_ali(
     loss_d = loss_d + side_weight * 0.5 * (
         _ls(m.disc_x(x), 1.0, weights) + _ls(m.disc_x(gxd), 0.0) + _ls(m.disc_z(z), 1.0) + _ls(m.disc_z(ezd), 0.0, weights)
     )
-    opt_d.zero_grad(set_to_none=True)
-    loss_d.backward()
-    opt_d.step()
-    out: dict[str, float] = {"d_loss": float(loss_d.detach())}
+    out: dict[str, float] = {"d_grad_norm": _update(opt_d, loss_d, grad_clip), "d_loss": float(loss_d.detach())}
     discs = m.discriminators()
     for d in discs:
         d.requires_grad_(False)
     try:
-        loss, adv, cyc, real, fake = _eg_updates(
-            m, opt_eg, x, z, ez, gx, weights, cycle_weight, latent_cycle_weight, side_weight, gen_updates
+        loss, adv, cyc, real, fake, eg_norm = _eg_updates(
+            m, opt_eg, x, z, ez, gx, weights, cycle_weight, latent_cycle_weight, side_weight, gen_updates, grad_clip
         )
     finally:
         for d in discs:
             d.requires_grad_(True)
     out.update({
         "eg_loss": float(loss.detach()),
+        "eg_grad_norm": eg_norm,
         "adv_loss": float(adv.detach()),
         "cycle_loss": float(cyc.detach()),
         "d_real": float(real.detach().mean()),
@@ -108,9 +117,7 @@ def step_ali(
     return out
 
 
-def _eg_updates(
-            m, opt_eg, x, z, ez, gx, weights, cycle_weight, latent_cycle_weight, side_weight, gen_updates
-        ):
+def _eg_updates(m, opt_eg, x, z, ez, gx, weights, cycle_weight, latent_cycle_weight, side_weight, gen_updates, grad_clip):
     for i in range(gen_updates):
         if i > 0:
             ez, gx = m.encoder(x), m.decoder(z)
@@ -121,10 +128,8 @@ def _eg_updates(
         cyc_x, cyc_z = _l1(rx, x, weights), _l1(m.encoder(gx), z)
         cyc = cyc_x + cyc_z
         loss = adv + side + cycle_weight * cyc_x + latent_cycle_weight * cyc_z
-        opt_eg.zero_grad(set_to_none=True)
-        loss.backward()
-        opt_eg.step()
-    return loss, adv, cyc, real, fake
+        norm = _update(opt_eg, loss, grad_clip)
+    return loss, adv, cyc, real, fake, norm
 
 
 STEPS: dict[str, Callable[..., dict[str, float]]] = {"ali": step_ali, "bce": step_bce}

@@ -11,6 +11,10 @@ default:
    the temperature is raised (bisection on its logarithm; ESS grows monotonically with it) to
    the smallest value that gives ESS >= ess_min * N. The temperature used is returned and logged.
 
+As loss weights (`loss_weights`), N * W is capped at `w_cap` (default DEFAULT_W_CAP = 5) and
+renormalised to mean 1: with ESS = N/4 a few maps could still carry weights of 50 or more,
+and the bundled 10-epoch `mix` run blew up in the epoch whose ESS first reached the guard.
+
 `literal_weights` is Algorithm 1 exactly (floor 1e-12, temperature 1, no guard). numpy only.
 """
 
@@ -24,6 +28,7 @@ LITERAL_D_FLOOR = 1e-12
 DEFAULT_D_FLOOR = 0.05
 DEFAULT_TEMPERATURE = 1.0
 DEFAULT_ESS_MIN = 0.25
+DEFAULT_W_CAP = 5.0
 
 
 def unfamiliarity(d3d: np.ndarray, d2d: np.ndarray, d_floor: float = LITERAL_D_FLOOR) -> np.ndarray:
@@ -77,3 +82,16 @@ def guarded_weights(
             lo = mid
     t = float(np.exp(hi))
     return softmax_weights(u, t), t
+
+
+def loss_weights(w: np.ndarray, cap: float = DEFAULT_W_CAP) -> np.ndarray:
+    """Per-sample loss weights N * W with mean 1, none above `cap` (clip and renormalise until
+    both hold; the order of the weights is kept)."""
+    w = np.asarray(w, dtype=np.float64)
+    lw = w * (w.shape[0] / w.sum())
+    for _ in range(100):
+        if lw.max() <= cap * (1 + 1e-9):
+            break
+        lw = np.minimum(lw, cap)
+        lw *= lw.shape[0] / lw.sum()
+    return np.minimum(lw, cap)

@@ -2,9 +2,13 @@
 
 The objective of each update is in objectives.py: `ali` (default, the authors' recipe:
 least-squares losses, joint + marginal discriminators, L1 cycle loss weighted `cycle_weight`)
-or `bce` (the plain BiGAN of PAPER.md's equation). Adam, beta1 0.5, for both players, at lr 1e-3
-(the authors use 2e-4; on this data and CPU budget 2e-4 learnt 3-4x slower in a probe, see the
-weights README).
+or `bce` (the plain BiGAN of PAPER.md's equation). Adam, beta1 0.5: En + De at lr 1e-3 (the
+authors use 2e-4; on this data and CPU budget 2e-4 learnt 3-4x slower in a probe, see the
+weights README), the discriminators at `d_lr` 2e-4. Stabilisers (10-epoch runs at one lr 1e-3
+blew up in single epochs: 3D D loss 0.2 -> 102 at epoch 5, mix 0.2 -> 572 at epoch 8):
+the discriminators' slower lr, a cosine decay of both lrs to `lr_final` x their start over the
+run (`lr_schedule`), a global gradient-norm
+clip `grad_clip` on every update, and for `mix` a cap `w_cap` on the per-sample loss weights.
 
 Synchronous training (Algorithm 1, descriptor `mix`): sample weights start uniform. Each epoch
 visits the data in a random order; for each batch the 3D BiGAN is updated on its voxel maps,
@@ -12,8 +16,9 @@ then the 2D BiGAN on the top views of the same samples. At the epoch's end one e
 records D3D = D(M3D, En(M3D)) and D2D = D(M2D, En(M2D)) for **every** sample (no stale
 values), U and W follow eq. 4-5 with the remedy of reweight.py, and W acts in the next epoch:
 
-- `reweight="loss"` (default): per-sample loss weights N * W_i (mean 1) on the data terms of
-  both BiGANs, uniform random order; W from `guarded_weights` (D floor, temperature, ESS guard).
+- `reweight="loss"` (default): per-sample loss weights N * W_i (mean 1, capped at `w_cap`) on
+  the data terms of both BiGANs, uniform random order; W from `guarded_weights` (D floor,
+  temperature, ESS guard).
 - `reweight="sample"`: Algorithm 1's literal W as sampling probabilities with replacement (the
   first bundled run; degenerate: ESS 1-4 of 10 200).
 - `reweight="none"`: D recorded every epoch, W kept uniform (synchronous updates only).
@@ -56,6 +61,7 @@ KINDS = {"2d": ("2d",), "3d": ("3d",), "mix": ("3d", "2d")}
 #: Map input of each BiGAN kind.
 INPUT_OF = {"2d": "top_view", "3d": "voxels"}
 REWEIGHT_MODES = ("sample", "loss", "none")
+LR_SCHEDULES = ("cosine", "constant")
 CHECKPOINT = "checkpoint.pt"
 CURVES_CSV = "losses.csv"
 CURVES_PNG = "losses.png"
@@ -73,6 +79,10 @@ class TrainConfig:
     epochs: int = 8
     batch_size: int = 64
     lr: float = 1e-3
+    d_lr: float = 2e-4
+    lr_schedule: str = "cosine"
+    lr_final: float = 0.1
+    grad_clip: float = 10.0
     beta1: float = 0.5
     seed: int = 0
     objective: str = "ali"
@@ -85,6 +95,7 @@ class TrainConfig:
     d_floor: float = rw.DEFAULT_D_FLOOR
     temperature: float = rw.DEFAULT_TEMPERATURE
     ess_min: float = rw.DEFAULT_ESS_MIN
+    w_cap: float = rw.DEFAULT_W_CAP
 
     def __post_init__(self) -> None:
         if self.descriptor not in KINDS:
@@ -97,14 +108,26 @@ class TrainConfig:
             raise ConfigError(f"need epochs >= 0 and batch_size >= 2, got {self.epochs}, {self.batch_size}")
         if self.gen_updates < 1 or self.width <= 0 or min(self.cycle_weight, self.latent_cycle_weight) < 0 or self.temperature <= 0:
             raise ConfigError("need gen_updates >= 1, width > 0, cycle_weight >= 0 and temperature > 0")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ConfigError(f"lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
+        if min(self.lr, self.d_lr) <= 0 or not 0 < self.lr_final <= 1 or self.grad_clip < 0 or self.w_cap < 1:
+            raise ConfigError("need lr, d_lr > 0, 0 < lr_final <= 1, grad_clip >= 0 and w_cap >= 1")
         if not 0 < self.d_floor <= 1 or not 0 <= self.ess_min <= 1:
             raise ConfigError(f"need 0 < d_floor <= 1 and 0 <= ess_min <= 1, got {self.d_floor}, {self.ess_min}")
 
     def identity(self) -> dict[str, Any]:
-        """The fields that must match for a checkpoint to be resumed (all but epochs)."""
+        """The fields that must match for a checkpoint to be resumed (all but epochs: a run may
+        be extended; its remaining epochs then follow the cosine of the new horizon, and the
+        factor used in every epoch is logged as `lr_factor`)."""
         d = asdict(self)
         d.pop("epochs")
         return d
+
+    def lr_factor(self, epoch: int) -> float:
+        """Multiplier of both learning rates in epoch `epoch` (0-based)."""
+        if self.lr_schedule == "constant" or self.epochs <= 1:
+            return 1.0
+        return float(self.lr_final + (1.0 - self.lr_final) * 0.5 * (1.0 + np.cos(np.pi * epoch / (self.epochs - 1))))
 
 
 @dataclass
@@ -167,7 +190,7 @@ class Trainer:
             self.torch_rng = torch.get_rng_state()
         betas = (config.beta1, 0.999)
         self.opt_d = {
-            k: torch.optim.Adam([p for d in m.discriminators() for p in d.parameters()], config.lr, betas=betas)
+            k: torch.optim.Adam([p for d in m.discriminators() for p in d.parameters()], config.d_lr, betas=betas)
             for k, m in self.models.items()
         }
         self.opt_eg = {
@@ -194,7 +217,7 @@ class Trainer:
         return STEPS[c.objective](
             m, self.opt_d[kind], self.opt_eg[kind], x, z, loss_weights,
             cycle_weight=c.cycle_weight, latent_cycle_weight=c.latent_cycle_weight,
-            side_weight=c.side_weight, gen_updates=c.gen_updates,
+            side_weight=c.side_weight, gen_updates=c.gen_updates, grad_clip=c.grad_clip,
         )
 
     @torch.no_grad()
@@ -246,13 +269,18 @@ class Trainer:
 
     def _run_epoch(self) -> dict[str, float]:
         t0 = time.perf_counter()
+        factor = self.cfg.lr_factor(self.epoch)
+        for opts, base in ((self.opt_d, self.cfg.d_lr), (self.opt_eg, self.cfg.lr)):
+            for o in opts.values():
+                for g in o.param_groups:
+                    g["lr"] = base * factor
         order = self._epoch_order()
         n = len(self.data)
         batches = np.array_split(order, max(1, int(np.ceil(n / self.cfg.batch_size))))
         sync = len(self.kinds) > 1
         lw_all = None
         if sync and self.cfg.reweight == "loss" and self.epoch > 0:
-            lw_all = torch.from_numpy(self.weights * n).float()
+            lw_all = torch.from_numpy(rw.loss_weights(self.weights, self.cfg.w_cap)).float()
         sums: dict[str, float] = {}
         for idx in progress(batches, desc=f"train {self.cfg.descriptor} epoch {self.epoch + 1}/{self.cfg.epochs}", unit="batch"):
             lw = None if lw_all is None else lw_all[idx].to(self.device)
@@ -260,7 +288,7 @@ class Trainer:
                 x = to_input(k, self.data.array(k)[idx]).to(self.device)
                 for key, v in self.step(k, x, lw).items():
                     sums[f"{k}_{key}"] = sums.get(f"{k}_{key}", 0.0) + v * len(idx)
-        row: dict[str, float] = {"epoch": float(self.epoch + 1)}
+        row: dict[str, float] = {"epoch": float(self.epoch + 1), "lr_factor": factor}
         row.update({key: v / len(order) for key, v in sums.items()})
         for k in self.kinds:
             self.recalibrate_batch_norm(k)

@@ -24,7 +24,12 @@ from ._common import dataset_option
                    "sample = the literal weights as sampling probabilities, none = not used.")
 @click.option("--objective", type=click.Choice(["ali", "bce"]), default=None,
               help="ali = the authors' recipe (least squares, marginal discriminators, cycle loss; default); bce = plain BiGAN.")
-@click.option("--lr", type=float, default=None, help="Adam learning rate of every network (default 1e-3).")
+@click.option("--lr", type=float, default=None, help="Adam learning rate of En and De (default 1e-3).")
+@click.option("--d-lr", type=float, default=None, help="Adam learning rate of the discriminators (default 2e-4).")
+@click.option("--lr-schedule", type=click.Choice(["cosine", "constant"]), default=None,
+              help="cosine: both lrs decay to --lr-final x their start over the epochs (default); constant: no decay.")
+@click.option("--lr-final", type=float, default=None, help="cosine: final lr as a fraction of the first (default 0.1).")
+@click.option("--grad-clip", type=float, default=None, help="Global gradient-norm clip of every update (default 10; 0 = off).")
 @click.option("--cycle-weight", type=float, default=None, help="ali: weight of |x - De(En(x))| (default 50).")
 @click.option("--latent-cycle-weight", type=float, default=None, help="ali: weight of |z - En(De(z))| (default 1).")
 @click.option("--gen-updates", type=int, default=None, help="ali: En + De updates per discriminator update (default 1).")
@@ -33,6 +38,7 @@ from ._common import dataset_option
 @click.option("--temperature", type=float, default=None, help="mix, reweight=loss: softmax temperature on U (default 1).")
 @click.option("--ess-min", type=float, default=None,
               help="mix, reweight=loss: raise the temperature until ESS >= this fraction of N (default 0.25; 0 = off).")
+@click.option("--w-cap", type=float, default=None, help="mix, reweight=loss: cap of the per-sample loss weights N*W (default 5).")
 @click.option("--heldout-sequence", default=defaults.HELDOUT_SEQUENCE, show_default=True,
               help="Test sequence whose true-pose maps give the held-out quality figures ('' = none; never trained on).")
 @click.option("--threads", type=int, default=1, show_default=True, help="torch CPU threads (0 = torch's default).")
@@ -41,8 +47,8 @@ from ._common import dataset_option
 @click.option("--export", "export_dir", type=click.Path(file_okay=False), default=None,
               help="Also write the encoder weights + metadata JSON here (e.g. descriptors/bigan/weights).")
 def command(descriptor, dataset, sequences, epochs, device, seed, out, batch_size, max_samples, no_augment,
-            reweight, objective, lr, cycle_weight, latent_cycle_weight, gen_updates, width, d_floor, temperature, ess_min,
-            heldout_sequence, threads, data_file, export_dir) -> None:
+            reweight, objective, lr, d_lr, lr_schedule, lr_final, grad_clip, cycle_weight, latent_cycle_weight,
+            gen_updates, width, d_floor, temperature, ess_min, w_cap, heldout_sequence, threads, data_file, export_dir) -> None:
     """Train a BiGAN descriptor; checkpoints each epoch and resumes after interruption.
 
     Rerunning the same command continues from the last checkpoint in --out. The training maps
@@ -78,7 +84,8 @@ def command(descriptor, dataset, sequences, epochs, device, seed, out, batch_siz
         cfg_kwargs["epochs"] = epochs
     if batch_size is not None:
         cfg_kwargs["batch_size"] = batch_size
-    given = {"reweight": reweight, "objective": objective, "lr": lr, "cycle_weight": cycle_weight,
+    given = {"reweight": reweight, "objective": objective, "lr": lr, "d_lr": d_lr, "lr_schedule": lr_schedule,
+             "lr_final": lr_final, "grad_clip": grad_clip, "w_cap": w_cap, "cycle_weight": cycle_weight,
              "latent_cycle_weight": latent_cycle_weight, "gen_updates": gen_updates, "width": width,
              "d_floor": d_floor, "temperature": temperature, "ess_min": ess_min}
     cfg_kwargs.update({k: v for k, v in given.items() if v is not None})
