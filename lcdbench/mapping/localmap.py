@@ -20,6 +20,10 @@ shifted (cells leaving it are dropped); after every scan, columns whose centre l
 Log-odds are clamped to [logit(clamp_min), logit(clamp_max)]. A cell is occupied when it has
 been observed (log-odds != 0; unobserved cells hold exactly 0) and its log-odds are >=
 logit(occupancy_threshold), OctoMap's isNodeOccupied.
+
+The loops over points, free-space samples and occupied cells are compiled (`kernels.py`, numba)
+and compute numpy's float32 operations in numpy's order: the maps are those of the vectorised
+version bit for bit (tests/test_localmap_reference.py keeps it).
 """
 
 from __future__ import annotations
@@ -151,6 +155,8 @@ class LocalMapper:
             self._insert(points, pose)
 
     def _insert(self, points: np.ndarray, pose: np.ndarray) -> None:
+        from .kernels import mark_points
+
         pose = np.asarray(pose, np.float64)
         points = np.asarray(points, np.float32)
         if points.ndim != 2 or points.shape[1] < 3:
@@ -162,32 +168,12 @@ class LocalMapper:
         self._occupied = None
         inv = np.float32(1.0 / self.res)
         oc = ((t - self.origin * self.res) / self.res).astype(np.float32)  # sensor, window cells
-        # element-wise rather than a BLAS matmul: OpenBLAS threads spinning after a call slow
-        # down everything that follows on a small, shared machine
         rot = (pose[:3, :3] * inv).astype(np.float32)
-        px, py, pz = np.ascontiguousarray(points[:, :3].T)
-        rx, ry, rz = (rot[k, 0] * px + rot[k, 1] * py + rot[k, 2] * pz for k in range(3))
         r_max = np.float32(self.radius * 0.999 / self.res)
-        rr2 = rx * rx + ry * ry
-        far = rr2 > r_max * r_max
-        if far.any():
-            s = r_max / np.sqrt(rr2[far])
-            rx[far] *= s
-            ry[far] *= s
-            rz[far] *= s
-        rx += oc[0]
-        ry += oc[1]
-        rz += oc[2]
-        nxy, nz = self.nxy, self.nz
-        ok = (rz >= 0) & (rz < nz) & np.isfinite(rr2)  # a stray NaN must not become a cell index
-        # x and y lie inside the window (within the radius); all coordinates there are >= 0,
-        # so truncation is floor.
-        flat = (rx.astype(np.int32) * nxy + ry.astype(np.int32)) * nz + rz.astype(np.int32)
         hit, ray = self._hit, self._ray
-        hit[flat[ok & ~far]] = True
+        mark_points(points, rot, oc, r_max, self.nxy, self.nz, hit, ray, self.conf["free_space"])
         g = self.grid.reshape(-1)
         if self.conf["free_space"]:
-            ray[flat[ok]] = True
             ray_cells = np.flatnonzero(ray)  # the unique end cells, hits among them
             ray[ray_cells] = False
             hit_cells = ray_cells[hit[ray_cells]]
@@ -223,22 +209,13 @@ class LocalMapper:
         s0 = np.float32(self.conf["free_thinning"]) * length * np.sqrt(u)
         count = np.floor((length - 1.0 - s0) / step - half).astype(np.int64) + 1
         np.maximum(count, 0, out=count)
-        total = int(count.sum())
-        if total == 0:
+        if not count.any():
             return np.zeros(0, np.int64)
-        ray_id = np.repeat(np.arange(ray_cells.size, dtype=np.int32), count)
-        start = np.cumsum(count) - count
-        f = (np.arange(total) - np.repeat(start, count)).astype(np.float32)
-        f += half
-        f *= step
-        f += s0[ray_id]
-        f /= length[ray_id]
+        from .kernels import mark_samples
+
         # the segment from the sensor to a cell centre stays inside the window: no bounds check
-        sx = (vx[ray_id] * f + oc[0]).astype(np.int32)
-        sy = (vy[ray_id] * f + oc[1]).astype(np.int32)
-        sz = (vz[ray_id] * f + oc[2]).astype(np.int32)
         free = self._free
-        free[(sx * nxy + sy) * nz + sz] = True
+        mark_samples(vx, vy, vz, s0, length, count, oc, step, nxy, nz, free)
         cells = np.flatnonzero(free)
         free[cells] = False
         return cells[~self._hit[cells]]
@@ -261,7 +238,9 @@ class LocalMapper:
             if self.origin is None:
                 self._occupied = np.zeros((0, 3), np.int64)
             else:
-                flat = np.flatnonzero(self.occupied_mask())
+                from .kernels import occupied_cells
+
+                flat = occupied_cells(self.grid.reshape(-1), self.l_occ)
                 ix, rem = np.divmod(flat, self.nxy * self.nz)
                 iy, iz = np.divmod(rem, self.nz)
                 self._occupied = np.stack([ix, iy, iz], 1) + self.origin
