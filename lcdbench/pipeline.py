@@ -159,8 +159,10 @@ def fingerprint_diff(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
 
 @functools.lru_cache(maxsize=None)
 def _dataset_default_sequences(spec: str) -> tuple[str, ...]:
-    own = getattr(registry.create_dataset(spec), "default_sequences", None)
-    return tuple(own() or ()) if own is not None else ()
+    # only datasets that define default_sequences (folder, rosbag) are opened for it
+    if not hasattr(registry.load("dataset", spec.partition(":")[0]), "default_sequences"):
+        return ()
+    return tuple(registry.create_dataset(spec).default_sequences() or ())
 
 
 def _dataset_notes(seq: Sequence) -> dict[str, Any]:

@@ -168,3 +168,36 @@ def test_cli_run_on_bin_and_kitti_poses(frames: Frames, kitti_run, tmp_path: Pat
     assert data["sequences"] == ["00"] and data["simulated"] is False
     assert data["metrics"]["recall_at_100p"] == ref.metrics["recall_at_100p"]
     assert 0 < ref.metrics["roc_auc"] < 1
+
+
+def test_kitti_camera_poses_with_calib(frames: Frames, tmp_path: Path) -> None:
+    """KITTI ships camera poses: `calib=calib.txt` turns them into the LiDAR poses with Tr."""
+    from lcdbench.datasets.kitti import SIM_CALIB, lidar_to_camera, write_calib
+
+    few = Frames("00", [s[:500] for s in frames.scans[:4]], frames.poses[:4], frames.times[:4])
+    d = write_folder(tmp_path / "d", few, ".bin", "kitti")
+    write_kitti(d / "poses.txt", lidar_to_camera(few.poses, SIM_CALIB["Tr"]))
+    write_calib(d / "calib.txt", SIM_CALIB)
+    np.testing.assert_allclose(FolderDataset(f"{d},calib=calib.txt").open("d").poses, few.poses, atol=1e-9)
+    assert np.abs(FolderDataset(str(d)).open("d").poses - few.poses).max() > 0.01  # without: camera poses
+
+
+def test_truncated_ply_names_the_file(frames: Frames, tmp_path: Path) -> None:
+    few = Frames("00", [s[:2000] for s in frames.scans[:2]], frames.poses[:2], frames.times[:2])
+    d = write_folder(tmp_path / "d", few, ".ply", "kitti")
+    f = sorted(d.glob("*.ply"))[0]
+    f.write_bytes(f.read_bytes()[:200])
+    with pytest.raises(DataError, match=f.name):
+        read_scan(f)
+
+
+def test_ascii_ply_and_ply_without_intensity(tmp_path: Path) -> None:
+    head = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+    (tmp_path / "a.ply").write_text(head + "element face 0\nproperty list uchar int vertex_indices\nend_header\n"
+                                    "1 2 3\n4 5 6\nnan 0 0\n")
+    pts, dropped = read_scan(tmp_path / "a.ply")
+    np.testing.assert_array_equal(pts, [[1, 2, 3, 0], [4, 5, 6, 0]])
+    assert dropped == 1
+    (tmp_path / "b.ply").write_text(head + "end_header\n1 2 3\n4 5\n")
+    with pytest.raises(DataError, match="b.ply: PLY holds fewer than its 3 vertices"):
+        read_scan(tmp_path / "b.ply")

@@ -131,3 +131,41 @@ def test_odometry_topic_on_another_clock_does_not_cover_the_scans(frames: Frames
     write_tum(tmp_path / "late.txt", 1e6 + frames.times[:4], frames.poses[:4])
     with pytest.raises(DataError, match="poses do not cover the scans: 0 of 4 scans"):
         RosbagDataset(f"{bag},poses=late.txt").open("x")
+
+
+def test_a_second_open_reads_no_cloud(frames: Frames, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The scan index of a bag is cached: reopening it (every run and bench cell does) reads
+    only the pose messages, no point cloud."""
+    from rosbags.highlevel import AnyReader
+
+    bag = write_bag(tmp_path / "x.bag", _few(frames, 4, 500), ros=1)
+    first = RosbagDataset(str(bag)).open("x")
+    clouds = []
+    real = AnyReader.deserialize
+
+    def counting(self, raw, msgtype):
+        clouds.append(msgtype) if msgtype == "sensor_msgs/msg/PointCloud2" else None
+        return real(self, raw, msgtype)
+
+    monkeypatch.setattr(AnyReader, "deserialize", counting)
+    again = RosbagDataset(str(bag)).open("x")
+    assert clouds == []
+    np.testing.assert_array_equal(again.poses, first.poses)
+    np.testing.assert_array_equal(again.times, first.times)
+    again.points(2)
+    assert len(clouds) == 1
+
+
+def test_truncated_cloud_message_names_the_scan(frames: Frames, tmp_path: Path) -> None:
+    from rosbags.highlevel import AnyReader
+
+    from lcdbench.datasets.rosbag import cloud_points
+
+    bag = write_bag(tmp_path / "x.bag", _few(frames, 2, 500), ros=1)
+    with AnyReader([bag]) as reader:
+        conn = next(c for c in reader.connections if c.topic == "/velodyne_points")
+        _, _, raw = next(reader.messages(connections=[conn]))
+        msg = reader.deserialize(raw, conn.msgtype)
+    msg.data = msg.data[:-40]
+    with pytest.raises(DataError, match=r"x.bag scan 0: PointCloud2 data holds 15960 bytes, 1 x 16000 expected"):
+        cloud_points(msg, f"{bag} scan 0")

@@ -104,6 +104,62 @@ def _read_pcd(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     return xyz, (data["intensity"].reshape(-1) if "intensity" in names else None)
 
 
+_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
+              "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+              "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
+
+
+def _read_ply(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    """The vertices of a PLY file (ascii or binary), checked against the header's count: Open3D
+    returns a full-size cloud of garbage for a truncated file, so it is not used here."""
+    data = path.read_bytes()
+    end = data.find(b"end_header")
+    if not data.startswith(b"ply") or end < 0:
+        raise DataError(f"{path}: not a PLY file (no 'ply' ... 'end_header' header)")
+    body = data.index(b"\n", end) + 1
+    fmt, count, props, first = None, None, [], True
+    for line in data[:end].decode("ascii", "replace").splitlines()[1:]:
+        w = line.split()
+        if not w or w[0] in ("comment", "obj_info"):
+            continue
+        if w[0] == "format":
+            fmt = w[1]
+        elif w[0] == "element":
+            if count is not None:
+                break  # only the vertex element (first) is read
+            if w[1] != "vertex":
+                raise DataError(f"{path}: PLY's first element is {w[1]!r}, not 'vertex'")
+            count = int(w[2])
+        elif w[0] == "property" and count is not None:
+            if w[1] == "list" or w[1] not in _PLY_TYPES:
+                raise DataError(f"{path}: PLY vertex property {' '.join(w[1:])!r} is not supported")
+            props.append((w[2], _PLY_TYPES[w[1]]))
+    names = [n for n, _ in props]
+    if count is None or not {"x", "y", "z"} <= set(names):
+        raise DataError(f"{path}: PLY has no vertex element with x, y, z")
+    if fmt == "ascii":
+        rows = data[body:].decode("ascii", "replace").split("\n")[:count]
+        try:
+            arr = np.array([r.split()[: len(props)] for r in rows], dtype=np.float64)
+        except ValueError:
+            arr = np.zeros((0, 0))
+        if arr.shape != (count, len(props)):
+            raise DataError(f"{path}: PLY holds fewer than its {count} vertices (truncated?)")
+        cols = {n: arr[:, k] for k, n in enumerate(names)}
+    elif fmt in ("binary_little_endian", "binary_big_endian"):
+        e = "<" if fmt == "binary_little_endian" else ">"
+        dt = np.dtype([(n, e + t) for n, t in props])
+        if len(data) - body < count * dt.itemsize:
+            raise DataError(f"{path}: PLY holds {len(data) - body} bytes of vertices, "
+                            f"{count * dt.itemsize} expected (truncated?)")
+        arr = np.frombuffer(data, dtype=dt, count=count, offset=body)
+        cols = {n: arr[n] for n in names}
+    else:
+        raise DataError(f"{path}: unknown PLY format {fmt!r}")
+    xyz = np.stack([cols[k].astype(np.float64) for k in "xyz"], axis=1)
+    return xyz, cols.get("intensity")
+
+
 def _read_open3d(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     import open3d as o3d
 
@@ -133,7 +189,7 @@ def read_scan(path: str | Path) -> tuple[np.ndarray, int]:
     elif ext == ".pcd":
         xyz, inten = _read_pcd(path)
     elif ext == ".ply":
-        xyz, inten = _read_open3d(path)
+        xyz, inten = _read_ply(path)
     else:
         raise DataError(f"{path}: unknown scan format (known: {', '.join(SCAN_EXTENSIONS)})")
     return _finite_xyzi(path, xyz, inten)

@@ -45,6 +45,8 @@ ROSBAG_OPTIONS: dict[str, Any] = {"topic": None, "poses": None, "world_frame": N
 CLOUD_TYPE = "sensor_msgs/msg/PointCloud2"
 POSE_TYPES = ("nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped")
 TF_TOPICS = ("/tf", "/tf_static")
+#: Bump when the cached scan index of a bag changes meaning.
+INDEX_VERSION = 1
 #: PointField datatypes (sensor_msgs/PointField) as numpy type codes.
 POINTFIELD_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 
@@ -228,18 +230,7 @@ class BagSequence(Sequence):
                 what = "is not a PointCloud2 topic" if topic in topics else "does not exist"
                 raise DataError(f"{self.bag}: topic {topic} {what} (PointCloud2 topics: {', '.join(clouds) or 'none'})")
             self.topic = topic
-            stamps, logtimes, frames = [], [], set()
-            for _, t, msg in self._messages(reader, [c for c in reader.connections if c.topic == topic]):
-                stamps.append(_stamp(msg.header))
-                logtimes.append(t)
-                frames.add(msg.header.frame_id.strip("/"))
-            if not stamps:
-                raise DataError(f"{self.bag}: topic {topic} holds no messages")
-            self.sensor_frame = sorted(frames)[0]
-            scan_times = np.asarray(stamps)
-            self._logtimes = np.asarray(logtimes, dtype=np.int64)
-            order = np.argsort(scan_times, kind="stable")
-            scan_times, self._logtimes = scan_times[order], self._logtimes[order]
+            scan_times, self._logtimes, self.sensor_frame = self._cloud_index(reader, topic)
             self.notes: dict[str, Any] = {"scans": len(scan_times), "topic": topic}
             self._poses: np.ndarray | None = None
             src = self.opts["poses"]
@@ -257,6 +248,44 @@ class BagSequence(Sequence):
         self._logtimes = self._logtimes[keep]
         self.unposed_scans = len(scan_times) - len(keep)
         self.notes["unposed_scans"] = self.unposed_scans
+
+    def _cloud_index(self, reader, topic: str) -> tuple[np.ndarray, np.ndarray, str]:
+        """Header stamps (sorted) and log times of the cloud messages, and the cloud frame: one
+        pass over the topic, cached under the lcdbench cache by the bag files' names, sizes and
+        mtimes (a rerun reads no cloud to open the bag)."""
+        from ..hashing import digest
+        from ..storage import atomic_savez, cache_dir
+
+        key = digest({"files": self._file_stats(), "topic": topic, "version": INDEX_VERSION}, 24)
+        path = cache_dir() / "rosbag_index" / f"{key}.npz"
+        if path.exists():
+            try:
+                with np.load(path, allow_pickle=False) as z:
+                    return z["stamps"], z["logtimes"], str(z["frame"])
+            except (OSError, ValueError, KeyError) as e:
+                log.warning("%s: unreadable bag index cache entry (%s); rebuilding", path, e)
+        stamps, logtimes, frames = [], [], set()
+        for _, t, msg in self._messages(reader, [c for c in reader.connections if c.topic == topic]):
+            stamps.append(_stamp(msg.header))
+            logtimes.append(t)
+            frames.add(msg.header.frame_id.strip("/"))
+        if not stamps:
+            raise DataError(f"{self.bag}: topic {topic} holds no messages")
+        if len(frames) > 1:
+            log.warning("%s: clouds on %s come in several frames (%s); using %s", self.bag, topic,
+                        ", ".join(sorted(frames)), sorted(frames)[0])
+        order = np.argsort(stamps, kind="stable")
+        out = np.asarray(stamps)[order], np.asarray(logtimes, dtype=np.int64)[order], sorted(frames)[0]
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_savez(path, stamps=out[0], logtimes=out[1], frame=np.array(out[2]))
+        return out
+
+    def _file_stats(self) -> list[str]:
+        out = []
+        for f in _bag_files(self.bag):
+            st = f.stat()
+            out.append(f"{f.name}:{st.st_size}:{st.st_mtime_ns}")
+        return out
 
     def _pose_source(self, reader, src: str | None, by_type: dict[str, list[str]], topics: list[str],
                      scan_times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -381,9 +410,7 @@ class BagSequence(Sequence):
 
     def identity(self) -> str:
         h = hashlib.sha256(repr(sorted((k, str(v)) for k, v in self.opts.items())).encode())
-        for f in _bag_files(self.bag):
-            st = f.stat()
-            h.update(f"{f.name}:{st.st_size}:{st.st_mtime_ns};".encode())
+        h.update(";".join(self._file_stats()).encode())
         if getattr(self, "pose_file", None) is not None:
             h.update(self.pose_file.read_bytes())
         return "rosbag-" + h.hexdigest()[:16]
