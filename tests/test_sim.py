@@ -140,7 +140,7 @@ def test_same_place_same_look_different_places_differ() -> None:
     revisit = _iou(_occupancy(seq.points(i), seq.poses[i]), _occupancy(seq.points(j), seq.poses[j]))
     elsewhere = int(np.argmax(np.linalg.norm(xy - xy[i], axis=1)))
     other = _iou(_occupancy(seq.points(i)), _occupancy(seq.points(elsewhere)))
-    assert revisit > 0.6
+    assert revisit > 0.5  # the same place, seen from another lane position, parked cars changed
     assert other < 0.2
 
 

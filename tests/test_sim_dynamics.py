@@ -126,7 +126,11 @@ def test_parked_car_present_on_one_pass_absent_on_the_next(seq: SimSequence) -> 
     present, absent = (i, j) if now[k] else (j, i)
     assert counts[int(present)] > 20
     assert counts[int(absent)] <= 2
-    assert (now[near] == then[near]).any()  # others stayed
+    # Most parking spaces keep their state between passes (the street stays recognisable).
+    kerb = sl[:, 3] == SLOT_KERB_CAR
+    kept = [(dyn.slot_present(seq.time_of(a))[kerb] == dyn.slot_present(seq.time_of(b))[kerb]).mean()
+            for a, b in zip(pairs["i"][::20], pairs["j"][::20])]
+    assert 0.5 < np.mean(kept) < 0.95
 
 
 def _porous_scan(mat: int, thick: float) -> tuple[int, int]:

@@ -95,6 +95,12 @@ class _City:
         return self.p.place(side, s, v, parts, self.hw - 2.0 if dmin is None else dmin, CAR, yaw_jitter=yaw,
                             slot=(kind, p))
 
+    def clutter(self, side: StreetSide, s: float, v: float) -> bool:
+        """Something low and solid on private land: a shed, a trailer, a bench, a stack of boxes."""
+        hu, hv, h = self.u(0.4, 1.5), self.u(0.3, 1.2), self.u(0.5, 2.2)
+        return self.p.place(side, s, v, [Part("box", 0, 0, hu, hv, 0.0, h, _r(self.rng, "wall"))], self.lot, THIN,
+                            yaw_jitter=self.u(-0.5, 0.5))
+
     def lamp(self, side: StreetSide, s: float) -> bool:
         """A street lamp by the kerb: pole, arm over the road, lamp head."""
         h = self.u(6.5, 9.0)
@@ -173,14 +179,16 @@ class _City:
                 s += 2.0
                 continue
             front = self.rng.random()
-            if front < 0.4:
+            if front < 0.3:
                 self.wall(side, s + w / 2 + gap / 2, self.lot + 0.5, w + gap - 0.2, self.u(0.8, 1.4), 0.08, "fence")
-            elif front < 0.8:
+            elif front < 0.85:
                 self.wall(side, s + w / 2 + gap / 2, self.lot + 0.8, w + gap - 0.2, self.u(1.0, 1.7), 0.8, "hedge")
             if setback > 3.5 and self.rng.random() < 0.6:
                 self.tree(side, s + self.u(0, w), self.lot + setback / 2 + 0.5, self.lot + 0.5, scale=self.u(0.6, 1.0))
-            for _ in range(int(self.rng.integers(0, 3))):  # shrubs in the front yard and the gap
+            for _ in range(int(self.rng.integers(1, 6))):  # shrubs in the front yard and the gap
                 self.bush(side, s + self.u(-1, w + gap), self.lot + self.u(1.5, max(setback, 2.0)))
+            if self.rng.random() < 0.4:  # clutter in the yard: a shed, a trailer, garden furniture
+                self.clutter(side, s + self.u(0, w + gap), self.lot + self.u(1.0, max(setback, 1.5)))
             if self.rng.random() < 0.25:
                 gw = self.u(3.2, 6.0)
                 self.building(side, s + w + gap / 2, setback + self.u(2, 6), gw, self.u(5, 7), self.u(2.3, 3.0))
@@ -200,6 +208,9 @@ class _City:
             if not self.building(side, s + w / 2, setback, w, d, h, shape):
                 s += 2.0
                 continue
+            if setback > 1.2 and self.rng.random() < 0.5:  # planting in front
+                for _ in range(int(self.rng.integers(1, 5))):
+                    self.bush(side, s + self.u(0, w), self.lot + self.u(0.6, setback))
             gap = self.u(0.0, 0.6) if self.rng.random() < 0.65 else self.u(4, 15)
             if gap > 6 and self.rng.random() < 0.5:
                 self.tree(side, s + w + gap / 2, self.lot + self.u(3, 8), self.lot + 0.5)
@@ -231,7 +242,7 @@ class _City:
             self.wall(side, (s0 + s1) / 2, self.lot + 0.4, s1 - s0, self.u(0.8, 1.3), 0.08, "fence")
         for _ in range(n):
             s, v = self.u(s0, s1), self.lot + self.u(1.5, depth)
-            if self.rng.random() < 0.75:
+            if self.rng.random() < 0.55:
                 self.tree(side, s, v, self.lot + 0.8, scale=self.u(0.7, 1.3))
             else:
                 self.bush(side, s, v)
@@ -347,7 +358,7 @@ def build_world(streets: list[np.ndarray], plane: np.ndarray, conf: CityConfig, 
     for k, (side, (a, b)) in enumerate(zip(sides, span)):
         for c0, c1 in _chunks(rng, a, b):
             city.furniture(side, c0 + 2.0, c1 - 2.0, lamps=side.side == lamp_side[k // 2])
-    world = placer.world(_ground_reflectance(placer, conf, rng, markings))
+    world = placer.world(_ground_reflectance(placer, conf, rng, markings), _ground_relief(placer, conf, rng))
     log.info("simulated world: %s", world.summary())
     return world
 
@@ -362,3 +373,19 @@ def _ground_reflectance(placer: Placer, conf: CityConfig, rng: np.random.Generat
     tex = gaussian_filter(rng.standard_normal(d.shape).astype(np.float32), 3.0)
     tex *= g["texture"] / max(float(tex.std()), 1e-6)
     return np.clip(out + tex, 0.0, 1.0)
+
+
+#: Ground relief: road camber (drop at the kerb, m), and the amplitude (m) and correlation length
+#: (m) of the unevenness of the road and of the verges.
+RELIEF = {"camber": 0.1, "road": (0.06, 4.0), "verge": (0.12, 1.5)}
+
+
+def _ground_relief(placer: Placer, conf: CityConfig, rng: np.random.Generator) -> np.ndarray:
+    d = placer.dist
+    hw, sw = conf.road_half_width_m, conf.sidewalk_m
+    out = np.where(d < hw, -RELIEF["camber"] * (d / hw) ** 2, 0.0).astype(np.float32)
+    for (amp, corr), where in ((RELIEF["road"], d < hw + sw), (RELIEF["verge"], d >= hw + sw)):
+        n = gaussian_filter(rng.standard_normal(d.shape).astype(np.float32), corr / placer.res)
+        n *= amp / max(float(n.std()), 1e-6)
+        out += np.where(where, n, 0.0).astype(np.float32)
+    return out

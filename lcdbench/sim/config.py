@@ -7,10 +7,12 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 #: Bumped whenever a change alters simulated scans or poses (part of every sim identity()).
-#: sim-10: revisits as varied as KITTI's (lane offsets, swerves, corner radii, 3-12.5 m/s), a world
-#: that changes (parked cars and bins come and go, traffic, pedestrians), porous foliage and fences
-#: that rays pass through; cached maps of sim-9 do not apply.
-SIM_VERSION = "sim-10"
+#: sim-11 (issue 19): revisits as varied as KITTI's (lane offsets, swerves, corner radii,
+#: 3-12.5 m/s), a world that changes between visits (parked cars, bins and bicycles come and go,
+#: traffic, pedestrians), porous foliage and fences that rays pass through, more shrubs and yard
+#: clutter, ground relief. Maps cached for sim-9 (and for sim-10, an intermediate state of the same
+#: change that no report used) do not apply.
+SIM_VERSION = "sim-11"
 
 #: Root of every random stream of the simulator (world, route, speed, per-frame noise).
 SEED_ROOT = 20180611

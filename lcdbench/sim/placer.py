@@ -194,8 +194,8 @@ class Placer:
                 self.add_cyl(c[0], c[1], part.hu, part.h0, part.h1, part.refl, part.mat)
         return True
 
-    def world(self, ground_refl: np.ndarray) -> World:
-        """The finished world with the given ground reflectance raster (same shape as dist)."""
+    def world(self, ground_refl: np.ndarray, relief: np.ndarray | None = None) -> World:
+        """The finished world with the given ground reflectance and relief rasters (same shape as dist)."""
         return World(
             boxes=np.array(self.boxes, dtype=np.float64).reshape(-1, 9),
             cylinders=np.array(self.cyls, dtype=np.float64).reshape(-1, 7),
@@ -204,4 +204,5 @@ class Placer:
             refl_origin=(float(self.origin[0]), float(self.origin[1])),
             refl_res=self.res,
             slots=np.array(self.slots, dtype=np.float64).reshape(-1, 6),
+            relief_map=None if relief is None else relief.astype(np.float32),
         )

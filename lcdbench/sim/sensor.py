@@ -20,6 +20,8 @@ _BOX_TRIS = np.array(
 )
 #: Margin of ground around the built-up area (m): farther than the sensor's range.
 GROUND_MARGIN_M = 200.0
+#: Largest shift of a ground return along its ray by the relief (m; grazing rays).
+RELIEF_MAX_SHIFT_M = 1.5
 
 
 def cylinder_sides(r: float) -> int:
@@ -124,6 +126,8 @@ class LidarSim:
         self._refl_inv = np.float32(1.0 / world.refl_res)
         self._el = np.radians(sensor.elevations_deg())
         self._porous = np.isin(np.arange(256), POROUS)
+        gx, gy, _ = (float(v) for v in world.plane)
+        self._normal = (np.array([-gx, -gy, 1.0]) / np.sqrt(gx * gx + gy * gy + 1.0)).astype(np.float32)
 
     def cast(self, pose: np.ndarray) -> dict[str, np.ndarray]:
         """Noise-free cast from a sensor-to-world pose: t_hit (inf: no hit), geometry_ids,
@@ -170,6 +174,7 @@ class LidarSim:
         g = np.flatnonzero(out["geometry_ids"] == self.ground_id)
         refl[g] = self._ground_refl(o[0] + d_world[g, 0] * t[g], o[1] + d_world[g, 1] * t[g])
         mat = self.tri_mat[prim]
+        ground = out["geometry_ids"] == self.ground_id
         step = np.float32(0.1)  # through a fence in one step; foliage's far side is another surface
         cand = np.flatnonzero(self._porous[mat] & (t <= sen.max_range_m))
         for _ in range(sen.porous_passes):
@@ -191,6 +196,7 @@ class LidarSim:
             cos[go] = np.abs(np.einsum("ij,ij->i", sub["primitive_normals"].numpy(), d_world[go]))
             refl[go] = self.tri_refl[p]
             mat[go] = self.tri_mat[p]
+            ground[go] = gid == self.ground_id
             gg = np.flatnonzero(gid == self.ground_id)
             if len(gg):
                 hit = rays[gg, :3] + d_world[go[gg]] * th[gg, None]
@@ -200,7 +206,29 @@ class LidarSim:
             tb, cb, rb = cast_boxes(boxes, pose, d_world, self._el, sen.n_azimuth, t_limit=t)
             near = np.flatnonzero(tb < t)
             t[near], cos[near], refl[near], mat[near], prim[near] = tb[near], cb[near], rb[near], MAT_SOLID, none
+            ground[near] = False
+        if self.world.relief_map is not None:
+            self._relief(t, ground, o, d_world)
         return t, cos, refl, mat, prim, d_world
+
+    def _relief(self, t: np.ndarray, ground: np.ndarray, o: np.ndarray, d_world: np.ndarray) -> None:
+        """Move ground hits along their rays onto the relief h above the plane (first order:
+        dt = h / (d . n), n the plane's normal; at most RELIEF_MAX_SHIFT_M for grazing rays)."""
+        g = np.flatnonzero(ground & np.isfinite(t))
+        if not len(g):
+            return
+        x = o[0] + d_world[g, 0] * t[g]
+        y = o[1] + d_world[g, 1] * t[g]
+        h, w = self.world.relief_map.shape
+        i = ((x - self._refl_o[0]) * self._refl_inv).astype(np.int32)
+        j = ((y - self._refl_o[1]) * self._refl_inv).astype(np.int32)
+        np.clip(i, 0, h - 1, out=i)
+        np.clip(j, 0, w - 1, out=j)
+        nx, ny, nz = self._normal  # (no BLAS: see cast())
+        dn = d_world[g, 0] * nx + d_world[g, 1] * ny + d_world[g, 2] * nz
+        shift = self.world.relief_map[i, j] / np.minimum(dn, np.float32(-0.03))
+        np.clip(shift, -RELIEF_MAX_SHIFT_M, RELIEF_MAX_SHIFT_M, out=shift)
+        t[g] += shift
 
     def scan(self, pose: np.ndarray, rng: np.random.Generator, boxes: np.ndarray | None = None) -> np.ndarray:
         """One scan (N, 4) float32 x, y, z, intensity in the sensor frame of the static world and

@@ -6,7 +6,9 @@ can check the triangle-mesh ray caster (sensor.py):
 - box: centre (cx, cy), yaw about z, half extents (hx along yaw, hy across), z0..z1, reflectance,
   material;
 - cylinder: axis (cx, cy), radius r, z0..z1, reflectance, material;
-- ground: the plane z = gx x + gy y + c, with a reflectance raster (asphalt, sidewalk, verge).
+- ground: the plane z = gx x + gy y + c, with a reflectance raster (asphalt, sidewalk, verge) and
+  a relief raster (road camber, uneven verges) that the sensor's return model applies as a
+  displacement along each ground ray (the casters, and the oracle, see the plane).
 """
 
 from __future__ import annotations
@@ -40,6 +42,16 @@ class World:
     refl_origin: tuple[float, float]
     refl_res: float
     slots: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
+    relief_map: np.ndarray | None = None  # (H, W) float32 height above the plane (m), same raster
+
+    def ground_relief(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Height of the ground's relief above the plane at (x, y) (0 without a relief map)."""
+        if self.relief_map is None:
+            return np.zeros(np.shape(x), np.float32)
+        h, w = self.relief_map.shape
+        i = np.clip(((np.asarray(x) - self.refl_origin[0]) / self.refl_res).astype(np.int64), 0, h - 1)
+        j = np.clip(((np.asarray(y) - self.refl_origin[1]) / self.refl_res).astype(np.int64), 0, w - 1)
+        return self.relief_map[i, j]
 
     @property
     def bounds(self) -> tuple[float, float, float, float]:
