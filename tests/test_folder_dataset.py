@@ -11,9 +11,10 @@ from click.testing import CliRunner
 from recordings import T0, Frames, kitti_layout, run_on, same_numbers, sim_frames
 
 from lcdbench.cli import cli
-from lcdbench.datasets.folder import FolderDataset, read_scan
+from lcdbench.datasets.folder import FolderDataset
 from lcdbench.datasets.kitti import KittiDataset
 from lcdbench.datasets.poses import write_kitti, write_tum
+from lcdbench.datasets.scan_files import read_scan
 from lcdbench.errors import DataError
 
 FRAMES = 40

@@ -30,14 +30,10 @@ import numpy as np
 from ..errors import ConfigError, DataError
 from ..frames import Dataset, Sequence
 from . import poses as P
+from .scan_files import SCAN_EXTENSIONS, read_scan
 
 log = logging.getLogger(__name__)
 
-SCAN_EXTENSIONS = (".pcd", ".ply", ".bin", ".npy")
-#: Frame period assumed when a folder gives no scan times (KITTI's 10 Hz).
-DEFAULT_PERIOD_S = 0.1
-#: A trajectory that gives poses to fewer than this share of the scans is an error, not a drop.
-MIN_COVERAGE = 0.5
 
 FOLDER_OPTIONS: dict[str, Any] = {"poses": "poses.txt", "format": "auto", "times": None, "calib": None,
                                   "tolerance": P.POSE_TOLERANCE_S}
@@ -65,136 +61,6 @@ def split_spec(what: str, arg: str | None, known: dict[str, Any]) -> tuple[Path,
     return Path(path).expanduser(), opts
 
 
-# -- scan readers ------------------------------------------------------------------------
-def _finite_xyzi(path: Path, xyz: np.ndarray, intensity: np.ndarray | None) -> tuple[np.ndarray, int]:
-    n = len(xyz)
-    pts = np.zeros((n, 4), dtype=np.float32)
-    pts[:, :3] = xyz
-    if intensity is not None:
-        pts[:, 3] = np.asarray(intensity, dtype=np.float32).reshape(n)
-    ok = np.isfinite(pts).all(axis=1)
-    dropped = int(n - ok.sum())
-    return (np.ascontiguousarray(pts[ok]) if dropped else pts), dropped
-
-
-def _read_npy(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
-    try:
-        a = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError) as e:
-        raise DataError(f"{path}: cannot read scan ({e})") from None
-    if a.ndim != 2 or a.shape[1] < 3 or not np.issubdtype(a.dtype, np.number):
-        raise DataError(f"{path}: expected a numeric (N, 3) or (N, 4+) array, got {a.dtype} {a.shape}")
-    return a[:, :3], (a[:, 3] if a.shape[1] > 3 else None)
-
-
-def _read_pcd(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
-    try:
-        from pypcd4 import PointCloud
-    except ImportError:
-        return _read_open3d(path)
-    try:
-        pc = PointCloud.from_path(path)
-        data = pc.pc_data
-    except Exception as e:  # noqa: BLE001 - a broken file raises anything in the parser
-        raise DataError(f"{path}: cannot read PCD scan ({type(e).__name__}: {e})") from None
-    names = data.dtype.names or ()
-    if not {"x", "y", "z"} <= set(names):
-        raise DataError(f"{path}: PCD has no x, y, z fields (fields: {', '.join(names)})")
-    xyz = np.stack([data[k].astype(np.float64).reshape(-1) for k in "xyz"], axis=1)
-    return xyz, (data["intensity"].reshape(-1) if "intensity" in names else None)
-
-
-_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
-              "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-              "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
-
-
-def _read_ply(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
-    """The vertices of a PLY file (ascii or binary), checked against the header's count: Open3D
-    returns a full-size cloud of garbage for a truncated file, so it is not used here."""
-    data = path.read_bytes()
-    end = data.find(b"end_header")
-    if not data.startswith(b"ply") or end < 0:
-        raise DataError(f"{path}: not a PLY file (no 'ply' ... 'end_header' header)")
-    body = data.index(b"\n", end) + 1
-    fmt, count, props, first = None, None, [], True
-    for line in data[:end].decode("ascii", "replace").splitlines()[1:]:
-        w = line.split()
-        if not w or w[0] in ("comment", "obj_info"):
-            continue
-        if w[0] == "format":
-            fmt = w[1]
-        elif w[0] == "element":
-            if count is not None:
-                break  # only the vertex element (first) is read
-            if w[1] != "vertex":
-                raise DataError(f"{path}: PLY's first element is {w[1]!r}, not 'vertex'")
-            count = int(w[2])
-        elif w[0] == "property" and count is not None:
-            if w[1] == "list" or w[1] not in _PLY_TYPES:
-                raise DataError(f"{path}: PLY vertex property {' '.join(w[1:])!r} is not supported")
-            props.append((w[2], _PLY_TYPES[w[1]]))
-    names = [n for n, _ in props]
-    if count is None or not {"x", "y", "z"} <= set(names):
-        raise DataError(f"{path}: PLY has no vertex element with x, y, z")
-    if fmt == "ascii":
-        rows = data[body:].decode("ascii", "replace").split("\n")[:count]
-        try:
-            arr = np.array([r.split()[: len(props)] for r in rows], dtype=np.float64)
-        except ValueError:
-            arr = np.zeros((0, 0))
-        if arr.shape != (count, len(props)):
-            raise DataError(f"{path}: PLY holds fewer than its {count} vertices (truncated?)")
-        cols = {n: arr[:, k] for k, n in enumerate(names)}
-    elif fmt in ("binary_little_endian", "binary_big_endian"):
-        e = "<" if fmt == "binary_little_endian" else ">"
-        dt = np.dtype([(n, e + t) for n, t in props])
-        if len(data) - body < count * dt.itemsize:
-            raise DataError(f"{path}: PLY holds {len(data) - body} bytes of vertices, "
-                            f"{count * dt.itemsize} expected (truncated?)")
-        arr = np.frombuffer(data, dtype=dt, count=count, offset=body)
-        cols = {n: arr[n] for n in names}
-    else:
-        raise DataError(f"{path}: unknown PLY format {fmt!r}")
-    xyz = np.stack([cols[k].astype(np.float64) for k in "xyz"], axis=1)
-    return xyz, cols.get("intensity")
-
-
-def _read_open3d(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
-    import open3d as o3d
-
-    if path.stat().st_size == 0:
-        raise DataError(f"{path}: empty scan file")
-    pc = o3d.t.io.read_point_cloud(str(path), remove_nan_points=False, remove_infinite_points=False)
-    if "positions" not in pc.point or len(pc.point.positions) == 0:
-        raise DataError(f"{path}: cannot read scan (no points parsed; truncated or not a point cloud?)")
-    xyz = pc.point.positions.numpy()
-    inten = pc.point.intensity.numpy() if "intensity" in pc.point else None
-    return xyz, inten
-
-
-def read_scan(path: str | Path) -> tuple[np.ndarray, int]:
-    """A scan file (.pcd, .ply, .bin, .npy) as (N, 4) float32 x, y, z, intensity without its
-    non-finite points, and how many were dropped. Intensity is 0 where the file has none."""
-    from .kitti import read_bin
-
-    path = Path(path)
-    ext = path.suffix.lower()
-    if ext == ".bin":
-        return read_bin(path)
-    if not path.is_file():
-        raise DataError(f"{path}: cannot read scan (no such file)")
-    if ext == ".npy":
-        xyz, inten = _read_npy(path)
-    elif ext == ".pcd":
-        xyz, inten = _read_pcd(path)
-    elif ext == ".ply":
-        xyz, inten = _read_ply(path)
-    else:
-        raise DataError(f"{path}: unknown scan format (known: {', '.join(SCAN_EXTENSIONS)})")
-    return _finite_xyzi(path, xyz, inten)
-
-
 # -- the sequence -------------------------------------------------------------------------
 def scan_files(folder: Path) -> list[Path]:
     """The scans of a folder in name order; DataError when they mix extensions."""
@@ -220,33 +86,6 @@ def times_from_names(files: list[Path]) -> np.ndarray | None:
         out.append(t / 1e9 if t > 1e14 else t)
     times = np.array(out)
     return times if len(times) and np.all(np.diff(times) > 0) else None
-
-
-def attach_poses(where: str, scan_times: np.ndarray | None, traj: P.Trajectory, n: int,
-                 tolerance_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Poses for n scans from a trajectory: (poses, times, kept scan indices). A KITTI trajectory
-    has one pose a scan; a timed one is paired by timestamp. Too few poses is a DataError."""
-    src = traj.path or where
-    if traj.times is None:
-        if len(traj) != n:
-            raise DataError(f"{src}: {len(traj)} poses but {n} scans in {where}")
-        times = scan_times if scan_times is not None else np.arange(n) * DEFAULT_PERIOD_S
-        return traj.poses, times, np.arange(n)
-    if scan_times is None:
-        if len(traj) != n:
-            raise DataError(f"{src}: a timed trajectory of {len(traj)} poses for {n} scans without times "
-                            f"(add times.txt to {where} or name the scans by timestamp)")
-        return traj.poses, traj.times, np.arange(n)
-    poses, keep = P.pair_poses(scan_times, traj.times, traj.poses, tolerance_s)
-    if len(keep) < max(2, MIN_COVERAGE * n):
-        raise DataError(
-            f"{src}: poses do not cover the scans: {len(keep)} of {n} scans have a pose within {tolerance_s:g} s "
-            f"(poses {traj.times[0]:.3f}..{traj.times[-1]:.3f} s, scans {scan_times[0]:.3f}..{scan_times[-1]:.3f} s)"
-        )
-    if len(keep) < n:
-        log.warning("%s: %d of %d scans have no pose within %g s in %s and are dropped", where, n - len(keep), n,
-                    tolerance_s, src)
-    return poses, scan_times[keep], keep
 
 
 class ScanFolderSequence(Sequence):
@@ -282,8 +121,8 @@ class ScanFolderSequence(Sequence):
             from .odometry import OdometryPoses
 
             self.files = files
-            self._times = scan_times if scan_times is not None else np.arange(len(files)) * DEFAULT_PERIOD_S
-            self._odometry = OdometryPoses(self, opts)
+            self._times = scan_times if scan_times is not None else np.arange(len(files)) * P.DEFAULT_PERIOD_S
+            self._odometry = OdometryPoses(self)
             self._poses = None
             self.unposed_scans = 0
             self.notes.update(self._odometry.notes())
@@ -293,7 +132,7 @@ class ScanFolderSequence(Sequence):
             from .kitti import camera_to_lidar, read_calib
 
             traj.poses = camera_to_lidar(traj.poses, read_calib(folder / opts["calib"])["Tr"])
-        poses, times, keep = attach_poses(str(folder), scan_times, traj, len(files), opts["tolerance"])
+        poses, times, keep = P.attach_poses(str(folder), scan_times, traj, len(files), opts["tolerance"])
         self.files = [files[k] for k in keep]
         self._poses, self._times = poses, times
         self.unposed_scans = len(files) - len(keep)

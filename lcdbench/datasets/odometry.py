@@ -64,7 +64,7 @@ class OdometryPoses:
     """The odometry trajectory of a sequence whose scans are known (`seq.files` or `len(seq)`),
     computed on first use and cached on disk."""
 
-    def __init__(self, seq: Sequence, opts: dict[str, Any]) -> None:
+    def __init__(self, seq: Sequence) -> None:
         self.seq = seq
         self.version = kiss_icp_version()
 

@@ -13,6 +13,7 @@ scan, else the nearest pose when it lies within the tolerance, else none (the sc
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,10 +21,16 @@ import numpy as np
 
 from ..errors import DataError
 
+log = logging.getLogger(__name__)
+
 #: Pose file formats, named by the number of values on a line.
 FORMATS = {"kitti": 12, "tum": 8}
 #: Seconds between a scan and the poses it may take (interpolated or nearest); one place.
 POSE_TOLERANCE_S = 0.1
+#: A trajectory that gives poses to fewer than this share of the scans is an error, not a drop.
+MIN_COVERAGE = 0.5
+#: Frame period assumed when a recording gives no scan times (KITTI's 10 Hz).
+DEFAULT_PERIOD_S = 0.1
 
 
 @dataclass
@@ -191,3 +198,30 @@ def pair_poses(scan_times: np.ndarray, times: np.ndarray, poses: np.ndarray,
         out[near] = poses[pick]
     keep = np.nonzero(exact | inside | near)[0]
     return out[keep], keep
+
+
+def attach_poses(where: str, scan_times: np.ndarray | None, traj: Trajectory, n: int,
+                 tolerance_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Poses for n scans from a trajectory: (poses, times, kept scan indices). A KITTI trajectory
+    has one pose a scan; a timed one is paired by timestamp. Too few poses is a DataError."""
+    src = traj.path or where
+    if traj.times is None:
+        if len(traj) != n:
+            raise DataError(f"{src}: {len(traj)} poses but {n} scans in {where}")
+        times = scan_times if scan_times is not None else np.arange(n) * DEFAULT_PERIOD_S
+        return traj.poses, times, np.arange(n)
+    if scan_times is None:
+        if len(traj) != n:
+            raise DataError(f"{src}: a timed trajectory of {len(traj)} poses for {n} scans without times "
+                            f"(add times.txt to {where} or name the scans by timestamp)")
+        return traj.poses, traj.times, np.arange(n)
+    poses, keep = pair_poses(scan_times, traj.times, traj.poses, tolerance_s)
+    if len(keep) < max(2, MIN_COVERAGE * n):
+        raise DataError(
+            f"{src}: poses do not cover the scans: {len(keep)} of {n} scans have a pose within {tolerance_s:g} s "
+            f"(poses {traj.times[0]:.3f}..{traj.times[-1]:.3f} s, scans {scan_times[0]:.3f}..{scan_times[-1]:.3f} s)"
+        )
+    if len(keep) < n:
+        log.warning("%s: %d of %d scans have no pose within %g s in %s and are dropped", where, n - len(keep), n,
+                    tolerance_s, src)
+    return poses, scan_times[keep], keep

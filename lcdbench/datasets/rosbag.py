@@ -27,7 +27,6 @@ import hashlib
 import logging
 import os
 import threading
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +35,8 @@ import numpy as np
 from ..errors import ConfigError, DataError
 from ..frames import Dataset, Sequence
 from . import poses as P
-from .folder import MIN_COVERAGE, attach_poses, split_spec
+from .folder import split_spec
+from .ros_messages import TFTree, cloud_points, stamp, transform_matrix
 
 log = logging.getLogger(__name__)
 
@@ -47,8 +47,6 @@ POSE_TYPES = ("nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseStamped", "geometr
 TF_TOPICS = ("/tf", "/tf_static")
 #: Bump when the cached scan index of a bag changes meaning.
 INDEX_VERSION = 1
-#: PointField datatypes (sensor_msgs/PointField) as numpy type codes.
-POINTFIELD_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 
 
 def _need_rosbags() -> None:
@@ -68,109 +66,6 @@ def _bag_errors() -> tuple[type[BaseException], ...]:
 
     return (AnyReaderError, Reader1Error, Reader2Error, SerdeError, TypesysError, OSError, ValueError, KeyError,
             EOFError, IndexError)
-
-
-def _stamp(header: Any) -> float:
-    return float(header.stamp.sec) + 1e-9 * float(header.stamp.nanosec)
-
-
-def _matrix(t: Any, q: Any) -> np.ndarray:
-    return P.quat_to_matrix(np.array([[t.x, t.y, t.z]]), np.array([[q.x, q.y, q.z, q.w]]))[0]
-
-
-def cloud_points(msg: Any, where: str) -> tuple[np.ndarray, int]:
-    """x, y, z, intensity (N, 4) float32 of a PointCloud2 message without non-finite points,
-    and how many were dropped."""
-    fields = {f.name: f for f in msg.fields}
-    missing = [k for k in "xyz" if k not in fields]
-    if missing:
-        raise DataError(f"{where}: PointCloud2 has no field(s) {', '.join(missing)} (fields: {', '.join(fields)})")
-    names = [k for k in ("x", "y", "z", "intensity") if k in fields]
-    endian = ">" if msg.is_bigendian else "<"
-    try:
-        formats = [endian + POINTFIELD_TYPES[int(fields[k].datatype)] for k in names]
-    except KeyError:
-        raise DataError(f"{where}: PointCloud2 field of unknown datatype") from None
-    dt = np.dtype({"names": names, "formats": formats, "offsets": [int(fields[k].offset) for k in names],
-                   "itemsize": int(msg.point_step)})
-    h, w, step, row = int(msg.height), int(msg.width), int(msg.point_step), int(msg.row_step)
-    data = np.asarray(msg.data, dtype=np.uint8)
-    if w * step > row or len(data) < h * row:
-        raise DataError(f"{where}: PointCloud2 data holds {len(data)} bytes, {h} x {row} expected (truncated?)")
-    rows = data[: h * row].reshape(h, row)[:, : w * step]
-    arr = np.ascontiguousarray(rows).view(dt).reshape(-1)
-    pts = np.zeros((len(arr), 4), dtype=np.float32)
-    for k, name in enumerate(names):
-        pts[:, k] = arr[name]
-    ok = np.isfinite(pts).all(axis=1)
-    dropped = int(len(pts) - ok.sum())
-    return (np.ascontiguousarray(pts[ok]) if dropped else pts), dropped
-
-
-@dataclass
-class _TF:
-    """Transforms of /tf and /tf_static: parent of each child frame, static transforms and
-    time series of dynamic ones."""
-
-    parent: dict[str, str] = field(default_factory=dict)
-    static: dict[str, np.ndarray] = field(default_factory=dict)
-    series: dict[str, tuple[list[float], list[np.ndarray]]] = field(default_factory=dict)
-
-    def add(self, tf: Any, static: bool) -> None:
-        child, par = tf.child_frame_id.strip("/"), tf.header.frame_id.strip("/")
-        self.parent[child] = par
-        m = _matrix(tf.transform.translation, tf.transform.rotation)
-        if static:
-            self.static[child] = m
-        else:
-            ts, ms = self.series.setdefault(child, ([], []))
-            ts.append(_stamp(tf.header))
-            ms.append(m)
-
-    def chain(self, frame: str) -> list[str]:
-        """`frame` and its ancestors up to the root."""
-        out = [frame]
-        while out[-1] in self.parent and len(out) < 64:
-            out.append(self.parent[out[-1]])
-        return out
-
-    def from_root(self, frame: str, times: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
-        """T_root_frame at `times` and the mask of times at which every dynamic link has a pose."""
-        out = np.tile(np.eye(4), (len(times), 1, 1))
-        ok = np.ones(len(times), dtype=bool)
-        for child in self.chain(frame)[:-1]:
-            if child in self.static:
-                link = np.broadcast_to(self.static[child], out.shape)
-            else:
-                ts, ms = self.series[child]
-                order = np.argsort(ts, kind="stable")
-                t_arr, m_arr = np.asarray(ts)[order], np.asarray(ms)[order]
-                t_arr, first = np.unique(t_arr, return_index=True)
-                got, keep = P.pair_poses(times, t_arr, m_arr[first], tol)
-                link = np.tile(np.eye(4), (len(times), 1, 1))
-                link[keep] = got
-                mask = np.zeros(len(times), dtype=bool)
-                mask[keep] = True
-                ok &= mask
-            out = link @ out
-        return out, ok
-
-    def static_between(self, a: str, b: str) -> np.ndarray | None:
-        """T_a_b when a and b are joined by static links only, else None."""
-        ca, cb = self.chain(a), self.chain(b)
-        common = next((f for f in ca if f in cb), None)
-        if common is None or any(f not in self.static for f in ca[: ca.index(common)] + cb[: cb.index(common)]):
-            return None
-        ra = self.from_root_static(ca[: ca.index(common) + 1])
-        rb = self.from_root_static(cb[: cb.index(common) + 1])
-        return np.linalg.inv(ra) @ rb
-
-    def from_root_static(self, chain: list[str]) -> np.ndarray:
-        """T_last_first for a chain of static links (first = the frame, last = an ancestor)."""
-        out = np.eye(4)
-        for child in chain[:-1]:
-            out = self.static[child] @ out
-        return out
 
 
 def _bag_files(path: Path) -> list[Path]:
@@ -238,7 +133,7 @@ class BagSequence(Sequence):
                 from .odometry import OdometryPoses
 
                 self._times, self.unposed_scans = scan_times, 0
-                self._odometry = OdometryPoses(self, self.opts)
+                self._odometry = OdometryPoses(self)
                 self.notes.update(self._odometry.notes())
                 return
             poses, times, keep = self._pose_source(reader, src, by_type, topics, scan_times)
@@ -266,7 +161,7 @@ class BagSequence(Sequence):
                 log.warning("%s: unreadable bag index cache entry (%s); rebuilding", path, e)
         stamps, logtimes, frames = [], [], set()
         for _, t, msg in self._messages(reader, [c for c in reader.connections if c.topic == topic]):
-            stamps.append(_stamp(msg.header))
+            stamps.append(stamp(msg.header))
             logtimes.append(t)
             frames.add(msg.header.frame_id.strip("/"))
         if not stamps:
@@ -311,10 +206,10 @@ class BagSequence(Sequence):
                             f"(pose topics: {', '.join(pose_topics) or 'none'})")
         self.pose_file = path
         self.notes["pose_source"] = f"{path.name} (file)"
-        return attach_poses(f"{self.bag} {self.topic}", scan_times, P.read_trajectory(path), len(scan_times), tol)
+        return P.attach_poses(f"{self.bag} {self.topic}", scan_times, P.read_trajectory(path), len(scan_times), tol)
 
-    def _read_tf(self, reader) -> _TF:
-        tf = _TF()
+    def _read_tf(self, reader) -> TFTree:
+        tf = TFTree()
         conns = [c for c in reader.connections if c.topic in TF_TOPICS]
         for conn, _, msg in self._messages(reader, conns):
             for t in msg.transforms:
@@ -326,8 +221,8 @@ class BagSequence(Sequence):
         times, mats, bodies = [], [], set()
         for conn, _, msg in self._messages(reader, conns):
             pose = msg.pose.pose if conn.msgtype != "geometry_msgs/msg/PoseStamped" else msg.pose
-            times.append(_stamp(msg.header))
-            mats.append(_matrix(pose.position, pose.orientation))
+            times.append(stamp(msg.header))
+            mats.append(transform_matrix(pose.position, pose.orientation))
             if conn.msgtype == "nav_msgs/msg/Odometry" and msg.child_frame_id:
                 bodies.add(msg.child_frame_id.strip("/"))
         if not times:
@@ -345,7 +240,7 @@ class BagSequence(Sequence):
         if "extrinsic" not in self.notes and body and body != self.sensor_frame:
             log.warning("%s: poses of %s are taken as poses of the sensor frame %s (no static transform found)",
                         self.bag, body, self.sensor_frame)
-        return attach_poses(f"{self.bag} {self.topic}", scan_times, traj, len(scan_times), tol)
+        return P.attach_poses(f"{self.bag} {self.topic}", scan_times, traj, len(scan_times), tol)
 
     def _tf_poses(self, reader, topics: list[str], scan_times: np.ndarray, tol: float):
         if not any(t in topics for t in TF_TOPICS):
@@ -364,7 +259,7 @@ class BagSequence(Sequence):
         t_root_w, ok_w = tf.from_root(world, scan_times, tol)
         keep = np.nonzero(ok_s & ok_w)[0]
         n = len(scan_times)
-        if len(keep) < max(2, MIN_COVERAGE * n):
+        if len(keep) < max(2, P.MIN_COVERAGE * n):
             raise DataError(f"{self.bag}: /tf does not cover the scans: {len(keep)} of {n} scans have a "
                             f"{world} -> {self.sensor_frame} transform within {tol:g} s")
         if len(keep) < n:
@@ -396,7 +291,7 @@ class BagSequence(Sequence):
                 self._reader_conns = [c for c in self._reader.connections if c.topic == self.topic]
             msg = None
             for _, _, m in self._messages(self._reader, self._reader_conns, start=t, stop=t + 1):
-                if abs(_stamp(m.header) - self._times[i]) < 1e-9 or msg is None:
+                if abs(stamp(m.header) - self._times[i]) < 1e-9 or msg is None:
                     msg = m
         if msg is None:
             raise DataError(f"{self.bag}: scan {i} of {self.topic} (log time {t}) could not be read again")
