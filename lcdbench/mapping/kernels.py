@@ -17,7 +17,7 @@ import numba as nb
 import numpy as np
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def _mark_points(pts, rot, oc, r_max, nxy, nz, hit, ray, free_space):  # pragma: no cover - compiled
     r2max = r_max * r_max
     ox, oy, oz = oc[0], oc[1], oc[2]
@@ -54,7 +54,7 @@ def mark_points(points: np.ndarray, rot: np.ndarray, oc: np.ndarray, r_max: np.f
     _mark_points(points, rot, oc, np.float32(r_max), np.int32(nxy), np.int32(nz), hit, ray, bool(free_space))
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def _mark_samples(vx, vy, vz, s0, length, count, oc, step, nxy, nz, free):  # pragma: no cover - compiled
     half = np.float32(0.5)
     ox, oy, oz = oc[0], oc[1], oc[2]

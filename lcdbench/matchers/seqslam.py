@@ -80,8 +80,8 @@ matched; it does enter the scores.
 
 Implementation: blocks of query rows; per block the enhanced rows are computed (window
 statistics in float64 from power-of-two partial sums, values in float32) into a rolling
-buffer, and the trajectory costs of all anchors are sums of shifted float32 slices of it,
-added in a compiled loop (`seqslam_kernel.py`, numba, without the GIL). The blocks are split
+buffer, and the trajectory costs of all anchors are sums of shifted float32 slices of it;
+both in compiled loops (`seqslam_kernel.py`, numba, without the GIL). The blocks are split
 into one run of consecutive blocks per core (at most OMP_NUM_THREADS), each run in a thread
 with its own buffer; every row is enhanced and every cost summed exactly as in a single run,
 so the result does not depend on the split. No (n_query, n_ref) intermediate is allocated
@@ -112,23 +112,6 @@ _MIN_BLOCKS_PER_THREAD = 8
 _FLAT_STD = 1e-5
 
 
-def _sliding_sums(a: np.ndarray, span: int) -> np.ndarray:
-    """Sums of `span` consecutive columns of `a` (m, n), one per start 0 .. n - span, built
-    from power-of-two partial sums (a handful of vectorised adds, no cumulative sum)."""
-    inner = a.shape[1] - span + 1
-    result = None
-    offset, width, level = 0, 1, a
-    while True:
-        if span & width:
-            term = level[:, offset : offset + inner]
-            result = term.copy() if result is None else np.add(result, term, out=result)
-            offset += width
-        if 2 * width > span:
-            return result
-        level = level[:, :-width] + level[:, width:]  # sums of 2 * width columns
-        width *= 2
-
-
 def _enhance_rows(
     dist: np.ndarray, allowed: np.ndarray | None, q0: int, q1: int, window: int, out: np.ndarray
 ) -> float:
@@ -140,41 +123,11 @@ def _enhance_rows(
     if window <= 0:
         out[...] = x
     else:
+        from .seqslam_kernel import enhance_rows
+
         h = window // 2
-        span = min(2 * h + 1, nr)  # references per window
-        x64 = x.astype(np.float64)
-        if w is not None:
-            np.copyto(x64, 0.0, where=~w)
-        # Window statistics per window start (0 .. nr - span), in float64.
-        s1 = _sliding_sums(x64, span)
-        s2 = _sliding_sums(np.square(x64), span)
-        n = np.float64(span) if w is None else _sliding_sums(w.astype(np.float64), span)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            mean = s1 / n
-            s2 -= s1 * mean
-            s2 /= n - 1.0  # sample variance
-            scale = np.abs(x64).max(axis=1, keepdims=True)
-            flat = ~(s2 > (_FLAT_STD * scale) ** 2)
-            if w is not None:
-                flat |= n < 2
-            inv = s2.astype(np.float32)
-            np.sqrt(inv, out=inv)
-            np.divide(np.float32(1.0), inv, out=inv)
-        np.copyto(inv, np.float32(0.0), where=flat)  # flat window: z = 0
-        mean32 = mean.astype(np.float32)
-        # Centre r uses the window starting at r - h, shifted inwards at both ends.
-        inner = nr - span + 1
-        if span == nr:
-            np.subtract(x, mean32, out=out)
-            out *= inv
-        else:
-            mid = slice(h, h + inner)
-            np.subtract(x[:, mid], mean32, out=out[:, mid])
-            out[:, mid] *= inv
-            np.subtract(x[:, :h], mean32[:, :1], out=out[:, :h])
-            out[:, :h] *= inv[:, :1]
-            np.subtract(x[:, h + inner :], mean32[:, -1:], out=out[:, h + inner :])
-            out[:, h + inner :] *= inv[:, -1:]
+        # Window statistics over span references, in float64; a flat window gives z = 0.
+        enhance_rows(x, w, min(2 * h + 1, nr), h, _FLAT_STD, out)
     if w is not None:
         np.copyto(out, np.float32(np.inf), where=~w)
     return float(out.min()) if out.size else np.inf

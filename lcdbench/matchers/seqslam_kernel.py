@@ -1,9 +1,11 @@
-"""SeqSLAM's trajectory sums compiled with numba (imported lazily by the matcher).
+"""SeqSLAM's contrast enhancement and trajectory sums compiled with numba (imported lazily by
+the matcher).
 
-The same float32 additions in the same order as the matcher's numpy version (each chain summed
-outward from the anchor, the two chains added, the minimum over velocities), so the costs are
-bit for bit those of numpy; without the numpy version's temporaries and call overhead, and
-without the GIL (`nogil`), so the matcher's threads run in parallel.
+The same float operations in the same order as the matcher's numpy version (window statistics
+from the same power-of-two partial sums in float64, z values in float32; each chain summed
+outward from the anchor, the two chains added, the minimum over velocities), so enhanced rows
+and costs are bit for bit those of numpy; without the numpy version's temporaries and call
+overhead, and without the GIL (`nogil`), so the matcher's threads run in parallel.
 """
 
 from __future__ import annotations
@@ -68,3 +70,83 @@ def trajectory_costs(padded: np.ndarray, b: int, nr: int, pad_left: int,
     term_k, term_rel, n_left, n_terms = terms
     _costs(padded, b, nr, pad_left, term_k, term_rel, n_left, n_terms, out, scratch[0], scratch[1])
     return out[:b]
+
+
+@nb.njit(cache=True, nogil=True, error_model="numpy")
+def _sliding(a, span, out):  # pragma: no cover - compiled
+    """Sums of `span` consecutive values of row `a`, one per start: power-of-two partial sums
+    added in the order of the numpy version (tests/test_seqslam_kernel.py keeps it)."""
+    inner = a.shape[0] - span + 1
+    first = True
+    offset, width = 0, 1
+    level = a
+    while True:
+        if span & width:
+            if first:
+                for p in range(inner):
+                    out[p] = level[offset + p]
+                first = False
+            else:
+                for p in range(inner):
+                    out[p] = out[p] + level[offset + p]
+            offset += width
+        if 2 * width > span:
+            return
+        nxt = np.empty(level.shape[0] - width)
+        for p in range(nxt.shape[0]):
+            nxt[p] = level[p] + level[p + width]
+        level = nxt
+        width *= 2
+
+
+@nb.njit(cache=True, nogil=True, error_model="numpy")  # 0 / 0 is NaN, as in numpy
+def _enhance(x, w, has_mask, span, h, flat_std, out):  # pragma: no cover - compiled
+    rows, nr = x.shape
+    inner = nr - span + 1
+    x64 = np.empty(nr)
+    sq = np.empty(nr)
+    wf = np.empty(nr)
+    s1 = np.empty(inner)
+    s2 = np.empty(inner)
+    n = np.full(inner, np.float64(span))
+    inv = np.empty(inner, np.float32)
+    mean32 = np.empty(inner, np.float32)
+    one = np.float32(1.0)
+    for i in range(rows):
+        scale = 0.0
+        for j in range(nr):
+            v = np.float64(x[i, j])
+            if has_mask and not w[i, j]:
+                v = 0.0
+            x64[j] = v
+            sq[j] = v * v
+            scale = max(scale, abs(v))
+        _sliding(x64, span, s1)
+        _sliding(sq, span, s2)
+        if has_mask:
+            for j in range(nr):
+                wf[j] = 1.0 if w[i, j] else 0.0
+            _sliding(wf, span, n)
+        t = flat_std * scale
+        thr = t * t
+        for p in range(inner):
+            mean = s1[p] / n[p]
+            var = (s2[p] - s1[p] * mean) / (n[p] - 1.0)
+            flat = not (var > thr) or (has_mask and n[p] < 2)
+            iv = np.float32(var)
+            iv = np.sqrt(iv)
+            iv = one / iv
+            inv[p] = np.float32(0.0) if flat else iv
+            mean32[p] = np.float32(mean)
+        # Centre r uses the window starting at r - h, shifted inwards at both ends.
+        for r in range(nr):
+            p = min(max(r - h, 0), inner - 1)
+            out[i, r] = (x[i, r] - mean32[p]) * inv[p]
+
+
+def enhance_rows(x: np.ndarray, w: np.ndarray | None, span: int, h: int, flat_std: float, out: np.ndarray) -> None:
+    """The contrast enhancement of rows x (rows, nr) float32 into out, with
+    windows of `span` references centred at r - h .. r + h and shifted inwards at the ends,
+    statistics over the allowed entries `w` (masked entries are left to the caller)."""
+    mask = np.zeros((0, 0), np.bool_) if w is None else np.ascontiguousarray(w, np.bool_)
+    _enhance(np.ascontiguousarray(x, np.float32), mask, w is not None, span, h, float(flat_std), out)
