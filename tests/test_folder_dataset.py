@@ -202,3 +202,15 @@ def test_ascii_ply_and_ply_without_intensity(tmp_path: Path) -> None:
     (tmp_path / "b.ply").write_text(head + "end_header\n1 2 3\n4 5\n")
     with pytest.raises(DataError, match="b.ply: PLY holds fewer than its 3 vertices"):
         read_scan(tmp_path / "b.ply")
+
+
+def test_bench_on_a_folder(frames: Frames, kitti_run, tmp_path: Path) -> None:
+    """`lcdbench bench` finds the folder's own sequence too (map passes and cells alike)."""
+    ref, _ = kitti_run
+    folder = write_folder(tmp_path / "00", frames, ".bin", "kitti")
+    r = CliRunner().invoke(cli, ["bench", "--descriptors", "sad", "--protocols", PROTOCOL, "--matcher", "seqslam",
+                                 "--dataset", f"folder:{folder}", "--out", str(tmp_path / "res")])
+    assert r.exit_code == 0, r.output
+    (cell,) = (tmp_path / "res").rglob("result.json")
+    assert cell.parent.parent.name == "folder-00"
+    assert json.loads(cell.read_text())["metrics"]["recall_at_100p"] == ref.metrics["recall_at_100p"]
