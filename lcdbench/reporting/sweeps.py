@@ -118,7 +118,9 @@ def sweep_figure(curves, sweep: Sweep, labels: list[str], out_dir: Path, simulat
                     st = _style(lb, colours)
                     (line,) = ax.plot(x, y, color=st["color"], ls=st["ls"], marker=st["marker"], ms=3.5, lw=st["lw"])
                     if (sd > 0).any():
-                        ax.fill_between(x, y - sd, y + sd, color=st["color"], alpha=0.15, lw=0)
+                        # every metric here lies in [0, 1]; the band is drawn inside it
+                        ax.fill_between(x, np.clip(y - sd, 0, 1), np.clip(y + sd, 0, 1), color=st["color"],
+                                        alpha=0.15, lw=0)
                     handles.setdefault(lb if lb == ORACLE_LABEL else lb.partition(" · ")[0], line)
                 ax.set_ylim(-0.02, 1.02)
                 ax.set_xticks(xs, [f"{x:g}" for x in xs], fontsize=8)
