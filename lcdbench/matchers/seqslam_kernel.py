@@ -73,18 +73,19 @@ def trajectory_costs(padded: np.ndarray, b: int, nr: int, pad_left: int,
 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy")
-def _sliding(a, span, out):  # pragma: no cover - compiled
+def _sliding(a, span, out, level):  # pragma: no cover - compiled
     """Sums of `span` consecutive values of row `a`, one per start: power-of-two partial sums
-    added in the order of the numpy version (tests/test_seqslam_kernel.py keeps it)."""
+    added in the order of the numpy version (tests/test_seqslam_kernel.py keeps it); `level`
+    is scratch space of a's length."""
     inner = a.shape[0] - span + 1
     first = True
     offset, width = 0, 1
-    level = a
+    m = a.shape[0]
+    level[:m] = a
     while True:
         if span & width:
             if first:
-                for p in range(inner):
-                    out[p] = level[offset + p]
+                out[:inner] = level[offset : offset + inner]
                 first = False
             else:
                 for p in range(inner):
@@ -92,10 +93,9 @@ def _sliding(a, span, out):  # pragma: no cover - compiled
             offset += width
         if 2 * width > span:
             return
-        nxt = np.empty(level.shape[0] - width)
-        for p in range(nxt.shape[0]):
-            nxt[p] = level[p] + level[p + width]
-        level = nxt
+        m -= width
+        for p in range(m):  # in place: level[p + width] is read before it is overwritten
+            level[p] = level[p] + level[p + width]
         width *= 2
 
 
@@ -106,42 +106,57 @@ def _enhance(x, w, has_mask, span, h, flat_std, out):  # pragma: no cover - comp
     x64 = np.empty(nr)
     sq = np.empty(nr)
     wf = np.empty(nr)
+    level = np.empty(nr)
     s1 = np.empty(inner)
     s2 = np.empty(inner)
     n = np.full(inner, np.float64(span))
     inv = np.empty(inner, np.float32)
     mean32 = np.empty(inner, np.float32)
     one = np.float32(1.0)
+    zero = np.float32(0.0)
     for i in range(rows):
+        xi = x[i]
+        for j in range(nr):
+            x64[j] = np.float64(xi[j])
+        if has_mask:
+            wi = w[i]
+            for j in range(nr):
+                wf[j] = 1.0 if wi[j] else 0.0
+                if not wi[j]:
+                    x64[j] = 0.0
         scale = 0.0
         for j in range(nr):
-            v = np.float64(x[i, j])
-            if has_mask and not w[i, j]:
-                v = 0.0
-            x64[j] = v
+            v = x64[j]
             sq[j] = v * v
             scale = max(scale, abs(v))
-        _sliding(x64, span, s1)
-        _sliding(sq, span, s2)
+        _sliding(x64, span, s1, level)
+        _sliding(sq, span, s2, level)
         if has_mask:
-            for j in range(nr):
-                wf[j] = 1.0 if w[i, j] else 0.0
-            _sliding(wf, span, n)
+            _sliding(wf, span, n, level)
         t = flat_std * scale
         thr = t * t
         for p in range(inner):
             mean = s1[p] / n[p]
             var = (s2[p] - s1[p] * mean) / (n[p] - 1.0)
-            flat = not (var > thr) or (has_mask and n[p] < 2)
-            iv = np.float32(var)
-            iv = np.sqrt(iv)
-            iv = one / iv
-            inv[p] = np.float32(0.0) if flat else iv
+            iv = one / np.sqrt(np.float32(var))
+            inv[p] = iv if var > thr else zero
             mean32[p] = np.float32(mean)
+        if has_mask:
+            for p in range(inner):
+                if n[p] < 2:
+                    inv[p] = zero
         # Centre r uses the window starting at r - h, shifted inwards at both ends.
-        for r in range(nr):
-            p = min(max(r - h, 0), inner - 1)
-            out[i, r] = (x[i, r] - mean32[p]) * inv[p]
+        oi = out[i]
+        if span == nr:  # one window for all (h may exceed nr)
+            for r in range(nr):
+                oi[r] = (xi[r] - mean32[0]) * inv[0]
+            continue
+        for r in range(h):
+            oi[r] = (xi[r] - mean32[0]) * inv[0]
+        for p in range(inner):
+            oi[h + p] = (xi[h + p] - mean32[p]) * inv[p]
+        for r in range(h + inner, nr):
+            oi[r] = (xi[r] - mean32[inner - 1]) * inv[inner - 1]
 
 
 def enhance_rows(x: np.ndarray, w: np.ndarray | None, span: int, h: int, flat_std: float, out: np.ndarray) -> None:
