@@ -38,19 +38,52 @@ def _few(frames: Frames, n: int = 5, points: int = 3000) -> Frames:
 
 
 # The bags are named 00 as the KITTI sequence is: the protocol's viewpoint noise is seeded by the sequence id.
-@pytest.mark.parametrize("ros, storage, name", [(1, "", "00.bag"), (2, "sqlite3", "00")])
+@pytest.mark.parametrize("ros, storage, poses", [(1, "", "odometry"), (2, "sqlite3", "odometry"), (2, "mcap", "tum")])
 def test_bag_run_equals_the_kitti_layout_run(frames: Frames, kitti_run, tmp_path: Path, ros: int, storage: str,
-                                             name: str) -> None:
-    # ROS 1: padded float32 clouds, odometry at 3x the scan rate; ROS 2: organised float64 clouds
-    bag = write_bag(tmp_path / name, frames, ros=ros, storage=storage, pose_rate=3 if ros == 1 else 1)
-    got = run_on(f"rosbag:{bag}", tmp_path / "run", PROTOCOL)  # no --sequence: the bag's own
+                                             poses: str) -> None:
+    """ROS 1: padded float32 clouds, nav_msgs/Odometry of base_link at 3x the scan rate; ROS 2:
+    organised float64 clouds, Odometry at the scan rate, or no pose topic and a TUM file."""
+    from lcdbench import registry
+    from lcdbench.datasets.kitti import KittiDataset
+    from lcdbench.frames import pose_xy_yaw
+    from lcdbench.mapping import extract_maps
+
+    bag = write_bag(tmp_path / ("00.bag" if ros == 1 else "00"), frames, ros=ros, storage=storage,
+                    poses="none" if poses == "tum" else poses, pose_rate=3 if ros == 1 else 1)
+    spec = f"rosbag:{bag}"
+    if poses == "tum":
+        write_tum(tmp_path / "gt.txt", T0 + frames.times, frames.poses)
+        spec += ",poses=gt.txt"
+    got = run_on(spec, tmp_path / "run", PROTOCOL)  # no --sequence: the bag's own
     assert got.info["sequences"] == ["00"]
     same_numbers(got, kitti_run)
     notes = got.info["dataset_notes"]["00"]
-    assert notes["pose_source"] == "/odom (topic)" and notes["unposed_scans"] == 0
-    assert notes["extrinsic"] == "base_link -> velodyne from /tf_static"
+    assert notes["unposed_scans"] == 0
+    if poses == "odometry":
+        assert notes["pose_source"] == "/odom (topic)"
+        assert notes["extrinsic"] == "base_link -> velodyne from /tf_static"
+    else:
+        assert notes["pose_source"] == "gt.txt (file)"
     if ros == 2:  # odd scans were padded with one NaN point to fill the organised cloud
         assert got.info["dropped_points"]["00"] == sum(len(s) % 2 for s in frames.scans)
+    # the same local maps (read back from the cache both runs filled)
+    sad = registry.create("descriptor", "sad")
+    a = registry.create_dataset(spec).open("00")
+    b = KittiDataset(str(Path(kitti_run.info["dataset"].partition(":")[2]))).open("00")
+    ma = extract_maps(a, {"ref": pose_xy_yaw(a.poses)}, sad.map_spec, sad.inputs, None)["ref"]
+    mb = extract_maps(b, {"ref": pose_xy_yaw(b.poses)}, sad.map_spec, sad.inputs, None)["ref"]
+    np.testing.assert_array_equal(ma.top_view, mb.top_view)
+
+
+def test_an_open_bag_pickles(frames: Frames, tmp_path: Path) -> None:
+    """dask workers receive sequences by pickle: the open reader stays behind, scans still read."""
+    import pickle
+
+    few = _few(frames, 3, 500)
+    seq = RosbagDataset(str(write_bag(tmp_path / "x.bag", few, ros=1))).open("x")
+    seq.points(0)
+    again = pickle.loads(pickle.dumps(seq))
+    np.testing.assert_array_equal(again.points(1), few.scans[1])
 
 
 def test_tf_and_tum_pose_sources_on_an_mcap_bag(frames: Frames, tmp_path: Path) -> None:
