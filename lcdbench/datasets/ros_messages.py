@@ -64,6 +64,7 @@ class TFTree:
     series: dict[str, tuple[list[float], list[np.ndarray]]] = field(default_factory=dict)
 
     def add(self, tf: Any, static: bool) -> None:
+        """Record one geometry_msgs/TransformStamped (of /tf_static when `static`)."""
         child, par = tf.child_frame_id.strip("/"), tf.header.frame_id.strip("/")
         self.parent[child] = par
         m = transform_matrix(tf.transform.translation, tf.transform.rotation)
