@@ -300,8 +300,8 @@ def sequence_distances(
     def most(key: str, default: float = 0.0) -> float:
         return max([float(m.timing.get(key, np.nan)) for m in sets.values()] or [default])
 
-    from_cache = all(m.from_cache for m in sets.values())
-    mapping_s, scan_s, cut_s = most("mapping_s"), most("scan_s"), most("cut_s", np.nan)
+    from_cache = bool(sets) and all(m.from_cache for m in sets.values())  # no maps (scan input only): False
+    mapping_s, scan_s, cut_s = most("mapping_s"), most("scan_s"), most("cut_s")
     sets_in_pass = int(most("sets_in_pass", 0))
     dropped = int(max([int(m.timing.get("dropped_points", 0) or 0) for m in sets.values()] or [0]))
 
