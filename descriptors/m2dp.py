@@ -27,7 +27,12 @@ really rotation invariant) are made explicit here:
   scan 94 against scan 95 (0.5 m on) turned by 180 degrees, i.e. the place seen in the reverse
   direction, is at distance 0.002 under `skew` (as unturned) and 0.186 under `pca`, beyond the
   other place, scan 198 (0.043). Over 24 headings (15 degree steps) of 95, 198 and 199, `skew`
-  keeps 95 the nearest at all 24, `pca` at 12.
+  keeps 95 the nearest at all 24, `pca` at 12. On SIMULATED sequence 10 (simulator sim-10, 500
+  frames, revisits in the opposite direction; `lcdbench run --descriptor m2dp --protocol revisit
+  --sequence 10 --matcher nearest --set sign_rule=RULE`, raw scans): `skew` AP 0.794, ROC AUC
+  0.906, 103 of the 124 revisiting frames matched correctly; `pca` AP 0.024, AUC 0.456, 10 of
+  124. No real reverse-direction revisit is among the real scans at hand, so the claim that
+  `skew` fails on one was not reproduced here; `skew` stays the default.
 - singular vectors: [u1; v1] and [-u1; -v1] are equally valid; A >= 0, so the sign with
   sum(u1) + sum(v1) >= 0 is taken (the all-non-negative Perron vector for a connected A).
 
