@@ -89,6 +89,7 @@ def _write(sequence: str | None, poses: str | None, calib: str | None, frames: i
 def _revisit_table(sequence: str | None, kitti_root: str | None) -> str:
     from ..datasets.kitti import read_poses
     from ..errors import ConfigError
+    from ..protocol import Protocol
     from ..sim import config as C
     from ..sim import revisit_stats as R
     from ..sim.scenario import procedural
@@ -114,6 +115,10 @@ def _revisit_table(sequence: str | None, kitti_root: str | None) -> str:
         rows.append((f"sim {s} ({C.SEQUENCES[s].revisit}, SIMULATED)", R.summarize(pairs, len(xy))))
     if len(sim) > 1:
         rows.append((f"sim {', '.join(ids)} pooled (SIMULATED)", R.pooled([p for p, _ in sim], sum(n for _, n in sim))))
+        test_ids = Protocol.test_sequences  # the default protocol's
+        test = [(p, n) for s, (p, n) in zip(ids, sim) if s in test_ids]
+        rows.append((f"sim {', '.join(test_ids)} pooled: the test sequences (SIMULATED)",
+                     R.pooled([p for p, _ in test], sum(n for _, n in test))))
     return f"Revisit geometry ({C.SIM_VERSION}; revisit: an earlier frame within 5 m, 50 frames excluded)\n\n" + R.markdown_table(rows)
 
 

@@ -12,8 +12,9 @@ import numpy as np
 
 from .world import box_corners
 
-#: Margin of the ray window around a box (radians): covers body tilt and beam jitter.
-WINDOW_MARGIN_RAD = np.radians(0.6)
+#: Margin of the ray window around a box (radians): the window is computed in the tilted sensor
+#: frame with the jittered beams, so this only covers rounding and the tilt across a box face.
+WINDOW_MARGIN_RAD = np.radians(0.15)
 
 
 def _rotate_into(v: np.ndarray, rot: np.ndarray) -> np.ndarray:

@@ -70,7 +70,7 @@ class SensorConfig:
     vegetation_stop: float = 0.5  # crowns and hedges are porous: a ray stops at a surface this often ...
     vegetation_depth_m: float = 0.4  # ... scattered this deep into the foliage, else goes on through
     fence_stop: float = 0.3  # fences (railings, mesh): most rays pass
-    porous_passes: int = 3  # at most this many porous surfaces passed per ray
+    porous_passes: int = 2  # at most this many porous surfaces passed per ray (a crown: in and out)
     glass_keep: float = 0.2  # facade windows (bands per floor and bay) return rarely
     floor_m: float = 3.0
     bay_m: float = 2.6
