@@ -24,9 +24,9 @@ def calls(monkeypatch: pytest.MonkeyPatch, tmp_path) -> list[int]:
     made: list[int] = []
     real = LidarSim.scan
 
-    def counting(self, pose, rng):
+    def counting(self, *args, **kwargs):
         made.append(1)
-        return real(self, pose, rng)
+        return real(self, *args, **kwargs)
 
     monkeypatch.setattr(LidarSim, "scan", counting)
     return made

@@ -7,7 +7,8 @@ scan's float32 noise does not compress, and reading stays a copy) and its meta. 
 hashes everything that determines the scans: the simulator version (`SIM_VERSION`), the world
 recipe, the scenario parameters except the frame count (so `sim:frames=N` shares the entries of
 the full sequence, whose first N frames are the same bytes), the sensor and the noise seed; the
-meta adds the frame index and a digest of its pose. Entries are written atomically (temporary
+meta adds the frame index, a digest of its pose and its time since the first frame (the clock
+of the world's moving objects). Entries are written atomically (temporary
 file and rename, so a concurrent reader never sees half a file); one that cannot be read back
 (unreadable zip, CRC error, wrong keys, meta or dtype) is logged in one line and simulated again.
 
@@ -70,8 +71,9 @@ def entry_path(seq_meta: dict[str, Any], frame: int) -> Path:
     return scans_dir() / key / f"{frame:06d}.npz"
 
 
-def _frame_meta(seq_meta: dict[str, Any], frame: int, pose: np.ndarray) -> str:
-    return json.dumps({**seq_meta, "frame": frame, "pose": hash_arrays(np.asarray(pose, np.float64))}, sort_keys=True)
+def _frame_meta(seq_meta: dict[str, Any], frame: int, pose: np.ndarray, clock: float) -> str:
+    return json.dumps({**seq_meta, "frame": frame, "pose": hash_arrays(np.asarray(pose, np.float64)),
+                       "clock": repr(float(clock))}, sort_keys=True)
 
 
 class _Corrupt(Exception):
@@ -97,7 +99,7 @@ def cached_scan(scenario: Any, sensor: Any, frame: int, simulate: Callable[[], n
         return simulate()
     seq_meta = sequence_meta(scenario, sensor)
     path = entry_path(seq_meta, frame)
-    meta = _frame_meta(seq_meta, frame, scenario.poses[frame])
+    meta = _frame_meta(seq_meta, frame, scenario.poses[frame], scenario.times[frame] - scenario.times[0])
     if path.exists():
         try:
             return _read(path, meta)

@@ -93,8 +93,9 @@ class SimSequence(Sequence):
         if not -n <= i < n:
             raise IndexError(f"frame {i} out of range for sim sequence {self.id} ({n} frames)")
         i %= n
-        rng = C.rng(C.STREAM_NOISE, self.scenario.noise_seed, i)
-        return self.lidar.scan(self.poses[i], rng, self.boxes(i))
+        seed = self.scenario.noise_seed
+        return cached_scan(self.scenario, self.sensor, i,
+                           lambda: self.lidar.scan(self.poses[i], C.rng(C.STREAM_NOISE, seed, i), self.boxes(i)))
 
     def ranges(self, i: int) -> np.ndarray:
         """Noise-free range of every beam of frame i (inf: no return) to the first surface, moving
