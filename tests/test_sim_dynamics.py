@@ -12,6 +12,12 @@ from lcdbench.sim.dynamics import SLOT_KERB_CAR
 from lcdbench.sim.revisit_stats import revisit_pairs, xy_yaw_from_z_up
 
 
+@pytest.fixture(autouse=True)
+def _no_scan_cache(monkeypatch: pytest.MonkeyPatch) -> None:
+    """These tests check the simulator itself, not scans read back from the scan cache."""
+    monkeypatch.setenv("LCDBENCH_SCAN_CACHE", "0")
+
+
 @pytest.fixture(scope="module")
 def seq() -> SimSequence:
     return SimDataset().open("00")

@@ -16,6 +16,12 @@ from lcdbench.sim.trajectory import poses_on_plane
 from lcdbench.sim.world import box_corners
 
 
+@pytest.fixture(autouse=True)
+def _no_scan_cache(monkeypatch: pytest.MonkeyPatch) -> None:
+    """These tests check the simulator itself, not scans read back from the scan cache."""
+    monkeypatch.setenv("LCDBENCH_SCAN_CACHE", "0")
+
+
 def _agreement(seq: SimSequence, i: int, stride: int = 4) -> tuple[float, int]:
     """Fraction of beams (every `stride`-th) on which the Open3D caster and the oracle agree
     (both miss, or both hit within 5 cm), and how many hit."""

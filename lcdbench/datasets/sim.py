@@ -85,8 +85,9 @@ class SimSequence(Sequence):
         return float(self.times[i] - self.times[0])
 
     def boxes(self, i: int) -> np.ndarray:
-        """The moving objects (boxes, lcdbench.sim.world.BOX_COLS) within sensor range at frame i."""
-        return self.dynamics.boxes(self.time_of(i), self.poses[i][:2, 3], self.sensor.max_range_m)
+        """The moving objects (boxes, lcdbench.sim.world.BOX_COLS) within soft_range_m of frame i
+        (the sensor returns next to nothing beyond)."""
+        return self.dynamics.boxes(self.time_of(i), self.poses[i][:2, 3], self.sensor.soft_range_m)
 
     def points(self, i: int) -> np.ndarray:
         n = len(self)
