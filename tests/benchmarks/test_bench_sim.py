@@ -10,6 +10,14 @@ import pytest
 from lcdbench.datasets.sim import SimDataset, SimSequence
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _no_scan_cache():
+    """Time the simulator, not reads from the scan cache (test_bench_scan_cache.py times those)."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("LCDBENCH_SCAN_CACHE", "0")
+        yield
+
+
 @pytest.fixture(scope="module")
 def seq() -> SimSequence:
     s = SimDataset().open("00")
