@@ -99,6 +99,7 @@ def test_world_around_route_keeps_the_road_clear() -> None:
 def test_route_sequence_scans() -> None:
     seq = SimSequence("00", along_route(_square_route(), seq="00", frames=3))
     assert len(seq) == 3
+    assert len(seq.boxes(2)) > 5  # parked cars and bins along the route
     p = seq.points(2)
     assert len(p) > 50_000
     ground = np.abs(p[:, 2] + C.SENSOR.mount_height_m) < 0.1

@@ -1,7 +1,8 @@
 """The `sim` dataset: the embedded LiDAR simulator (SIMULATED data), lcdbench's default.
 
 `--dataset sim` has sequences "00".."10" (01-08 training, 00, 09, 10 testing; lengths in
-lcdbench.sim.config.SEQUENCES). `sim:frames=N` keeps only the first N frames of each sequence
+lcdbench.sim.config.SEQUENCES). A frame's scan holds the static world and the objects that
+move (lcdbench.sim.dynamics) as they stand at the frame's time. `sim:frames=N` keeps only the first N frames of each sequence
 (the same frames, bit for bit, as the full sequence's).
 """
 
