@@ -10,9 +10,11 @@ frequencies), P_f = sum over rings of Q_f * conj(R_f) and total[s] is the invers
     E[s] = sum_f w_f Re(P_f) cos(2 pi f s / S) / S,   O[s] = -sum_f w_f Im(P_f) sin(2 pi f s / S) / S
 
 (w_f = 1 for f = 0 and f = S / 2, else 2), so max over all S shifts = max over s <= S / 2 of
-E[s] + |O[s]|. Per pair that is 3 real products of length `rings` per frequency for P (Gauss's
+E[s] + |O[s]|. When S is a multiple of 4, once more: with the sums over even (e) and odd (o)
+frequencies, E[s] = Ee + Eo, E[S/2 - s] = Ee - Eo, O[s] = Oe + Oo, O[S/2 - s] = Oo - Oe, so
+s <= S / 4 suffice. Per pair that is 3 real products of length `rings` per frequency for P (Gauss's
 trick: Re = t1 + t2, Im = t3 - t1 + t2 with t1 = A.C, t2 = B.D, t3 = (A + B).(C - D)) and two
-(S/2 + 1) x F products for E and O: about 3 800 multiply-adds instead of the 72 000 of the
+(S/4 + 1) x F products for E and O: about 2 900 multiply-adds instead of the 72 000 of the
 direct sum (20 x 60 matrices). Everything is float32, as the direct product was (differences
 of a few 1e-7 from a float64 evaluation, like the direct product's).
 """
@@ -31,7 +33,7 @@ _QUERY_CHUNK = 256
 
 
 @nb.njit(parallel=True, fastmath=True, cache=True, nogil=True)
-def _max_total(qa, qb, qs, rc, rd, rm, cosw, sinw, out):  # pragma: no cover - compiled
+def _max_total(qa, qb, qs, rc, rd, rm, cosw, sinw, quarter, out):  # pragma: no cover - compiled
     nq, nf, nring = qa.shape
     nblk, nb_ = rc.shape[0], rc.shape[3]
     nh = cosw.shape[0]
@@ -48,6 +50,8 @@ def _max_total(qa, qb, qs, rc, rd, rm, cosw, sinw, out):  # pragma: no cover - c
         t3 = np.empty(nb_, np.float32)
         e = np.empty(nb_, np.float32)
         o = np.empty(nb_, np.float32)
+        e2 = np.empty(nb_, np.float32)
+        o2 = np.empty(nb_, np.float32)
         best = np.empty(nb_, np.float32)
         b0 = blk * nb_
         nbb = min(nb_, nr - b0)
@@ -68,19 +72,43 @@ def _max_total(qa, qb, qs, rc, rd, rm, cosw, sinw, out):  # pragma: no cover - c
                     re[f, j] = t1[j] + t2[j]
                     im[f, j] = t3[j] - t1[j] + t2[j]
             best[:] = -np.inf
-            for s in range(nh):
-                e[:] = 0.0
-                o[:] = 0.0
-                for f in range(nf):
-                    c = cosw[s, f]
-                    sn = sinw[s, f]
+            if quarter:
+                # S % 4 == 0: shifts s and S/2 - s from the even and odd frequencies' sums
+                for s in range(nh // 2 + 1):
+                    e[:] = 0.0
+                    o[:] = 0.0
+                    e2[:] = 0.0
+                    o2[:] = 0.0
+                    for f in range(0, nf, 2):
+                        c = cosw[s, f]
+                        sn = sinw[s, f]
+                        for j in range(nb_):
+                            e[j] += c * re[f, j]
+                            o[j] += sn * im[f, j]
+                    for f in range(1, nf, 2):
+                        c = cosw[s, f]
+                        sn = sinw[s, f]
+                        for j in range(nb_):
+                            e2[j] += c * re[f, j]
+                            o2[j] += sn * im[f, j]
                     for j in range(nb_):
-                        e[j] += c * re[f, j]
-                        o[j] += sn * im[f, j]
-                for j in range(nb_):
-                    v = e[j] + abs(o[j])
-                    if v > best[j]:
-                        best[j] = v
+                        v = max((e[j] + e2[j]) + abs(o[j] + o2[j]), (e[j] - e2[j]) + abs(o2[j] - o[j]))
+                        if v > best[j]:
+                            best[j] = v
+            else:
+                for s in range(nh):
+                    e[:] = 0.0
+                    o[:] = 0.0
+                    for f in range(nf):
+                        c = cosw[s, f]
+                        sn = sinw[s, f]
+                        for j in range(nb_):
+                            e[j] += c * re[f, j]
+                            o[j] += sn * im[f, j]
+                    for j in range(nb_):
+                        v = e[j] + abs(o[j])
+                        if v > best[j]:
+                            best[j] = v
             for j in range(nbb):
                 out[a, b0 + j] = best[j]
 
@@ -125,5 +153,5 @@ def max_correlation(q_unit: np.ndarray, r_unit: np.ndarray) -> np.ndarray:
     rc, rd = blocks(rf.real), blocks(rf.imag)
     cosw, sinw = _tables(ns)
     nb.set_num_threads(kernel_threads(nb.config.NUMBA_NUM_THREADS))
-    _max_total(qa, qb, qa + qb, rc, rd, rc - rd, cosw, sinw, out)
+    _max_total(qa, qb, qa + qb, rc, rd, rc - rd, cosw, sinw, ns % 4 == 0, out)
     return out
