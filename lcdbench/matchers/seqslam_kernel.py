@@ -100,7 +100,7 @@ def _sliding(a, span, out, level):  # pragma: no cover - compiled
 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy")  # 0 / 0 is NaN, as in numpy
-def _enhance(x, w, has_mask, span, h, flat_std, out):  # pragma: no cover - compiled
+def _enhance(x, w, has_mask, span, h, flat_std, scales, out):  # pragma: no cover - compiled
     rows, nr = x.shape
     inner = nr - span + 1
     x64 = np.empty(nr)
@@ -124,16 +124,13 @@ def _enhance(x, w, has_mask, span, h, flat_std, out):  # pragma: no cover - comp
                 wf[j] = 1.0 if wi[j] else 0.0
                 if not wi[j]:
                     x64[j] = 0.0
-        scale = 0.0
         for j in range(nr):
-            v = x64[j]
-            sq[j] = v * v
-            scale = max(scale, abs(v))
+            sq[j] = x64[j] * x64[j]
         _sliding(x64, span, s1, level)
         _sliding(sq, span, s2, level)
         if has_mask:
             _sliding(wf, span, n, level)
-        t = flat_std * scale
+        t = flat_std * scales[i]
         thr = t * t
         for p in range(inner):
             mean = s1[p] / n[p]
@@ -163,5 +160,10 @@ def enhance_rows(x: np.ndarray, w: np.ndarray | None, span: int, h: int, flat_st
     """The contrast enhancement of rows x (rows, nr) float32 into out, with
     windows of `span` references centred at r - h .. r + h and shifted inwards at the ends,
     statistics over the allowed entries `w` (masked entries are left to the caller)."""
+    x = np.ascontiguousarray(x, np.float32)
+    if x.size == 0:
+        return
     mask = np.zeros((0, 0), np.bool_) if w is None else np.ascontiguousarray(w, np.bool_)
-    _enhance(np.ascontiguousarray(x, np.float32), mask, w is not None, span, h, float(flat_std), out)
+    # each row's largest magnitude over its allowed entries (a maximum: the same in any order)
+    scales = np.abs(x if w is None else np.where(mask, x, np.float32(0))).max(axis=1).astype(np.float64)
+    _enhance(x, mask, w is not None, span, h, float(flat_std), scales, out)
