@@ -13,7 +13,8 @@ file and rename, so a concurrent reader never sees half a file); one that cannot
 (unreadable zip, CRC error, wrong keys, meta or dtype) is logged in one line and simulated again.
 
 `LCDBENCH_SCAN_CACHE=0` turns the cache off. An HDL-64E scan of the embedded simulator is about
-1.7 MB; the three test sequences (2000 frames) take about 3.5 GB.
+1.8 MB (tests/benchmarks/test_bench_scan_cache.py reports it); the three test sequences (2000
+frames) take about 3.7 GB.
 """
 
 from __future__ import annotations
