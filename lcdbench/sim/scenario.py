@@ -130,8 +130,11 @@ def along_route(route_poses: np.ndarray, seq: str = "00", frames: int | None = N
     poses = body_motion(poses, C.rng(C.STREAM_SPEED, k, 1), conf.body_tilt_rad)[:n]
 
     build = partial(_build, [street], plane, conf, k, False)
+    clock = ""  # given times set the moving objects' clock: part of the keys
     if times is None:
         times = np.arange(len(route_poses)) / C.RATE_HZ
+    else:
+        clock = ":" + hashlib.sha256(np.ascontiguousarray(times, dtype=np.float64).tobytes()).hexdigest()[:16]
     from .traffic import traffic_count
 
     full_poses = poses_on_plane(xy, yaw, plane, sensor.mount_height_m)
@@ -140,5 +143,7 @@ def along_route(route_poses: np.ndarray, seq: str = "00", frames: int | None = N
     dyn = partial(_dynamics, traffic, [street], full_poses, np.asarray(times, np.float64) - float(times[0]), conf, k)
     params = {"kind": "route", "route": digest, "seq": seq, "frames": n, "city": conf.as_dict(),
               "sensor": sensor.as_dict()}
-    world_key = f"route:{digest}:{C.SIM_VERSION}:{json.dumps(conf.as_dict(), sort_keys=True)}"
+    if clock:
+        params["clock"] = clock[1:]
+    world_key = f"route:{digest}{clock}:{C.SIM_VERSION}:{json.dumps(conf.as_dict(), sort_keys=True)}"
     return Scenario(poses, np.asarray(times, dtype=np.float64)[:n], build, world_key, k, params, dyn)
