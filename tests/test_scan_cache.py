@@ -92,3 +92,17 @@ def test_simulate_command_shares_the_cache(calls: list[int], tmp_path) -> None:
     for i in range(2):
         assert np.array_equal(again.points(i), written.points(i))
     assert len(calls) == 2
+
+
+def test_unwritable_cache_costs_only_the_cache(calls: list[int], monkeypatch: pytest.MonkeyPatch,
+                                               caplog: pytest.LogCaptureFixture) -> None:
+    def full(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(scan_cache, "atomic_write_bytes", full)
+    monkeypatch.setattr(scan_cache, "_unwritable", set())
+    seq = SimDataset("frames=3").open("10")
+    with caplog.at_level(logging.WARNING, logger="lcdbench.datasets.scan_cache"):
+        a, b = seq.points(1), seq.points(2)
+    assert len(calls) == 2 and len(a) and len(b)
+    assert len([r for r in caplog.records if r.levelno == logging.WARNING]) == 1  # once, not per frame

@@ -77,6 +77,10 @@ def _frame_meta(seq_meta: dict[str, Any], frame: int, pose: np.ndarray, clock: f
                        "clock": repr(float(clock))}, sort_keys=True)
 
 
+#: Cache folders a write failed in (the warning is given once per process).
+_unwritable: set[str] = set()
+
+
 class _Corrupt(Exception):
     pass
 
@@ -109,6 +113,11 @@ def cached_scan(scenario: Any, sensor: Any, frame: int, simulate: Callable[[], n
     points = simulate()
     buf = io.BytesIO()
     np.savez(buf, points=points, meta=np.array(meta))
-    # No fsync: a file torn by a crash fails its CRC or shape check and is simulated again.
-    atomic_write_bytes(path, buf.getvalue(), fsync=False)
+    try:
+        # No fsync: a file torn by a crash fails its CRC or shape check and is simulated again.
+        atomic_write_bytes(path, buf.getvalue(), fsync=False)
+    except OSError as e:  # a full or read-only disk costs the cache, not the run
+        if not _unwritable:
+            log.warning("scan cache: cannot write %s (%s); going on without storing scans", path, e)
+        _unwritable.add(str(path.parent))
     return points
