@@ -8,7 +8,7 @@ dynamics.py   what changes with time: parked cars and small objects per slot, tr
 traffic.py    building a scenario's dynamics (traffic kept clear of the ego car)
 boxcast.py    analytic ray casting of the moving boxes, per frame, in a window of the beam pattern
 placer.py     placement bookkeeping (roads kept clear, solids kept apart)
-city.py       what stands along the streets: buildings, trees, poles, walls, parked cars
+city.py       what stands along the streets: buildings, trees, shrubs, fences, clutter, parking slots
 scenario.py   a sequence's poses plus the recipe of its world (procedural or along a route)
 sensor.py     HDL-64E beam pattern and return model, ray cast with Open3D's RaycastingScene
               (static world, porous surfaces passed through) plus the moving boxes

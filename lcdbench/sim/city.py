@@ -1,5 +1,6 @@
-"""What the simulated city is made of: buildings, walls, trees, poles, signs and parked cars
-placed along the streets, and the ground's reflectance.
+"""What the simulated city is made of: buildings, walls, fences, hedges, trees, shrubs, poles,
+signs, bollards and yard clutter placed along the streets, the slots of what comes and goes
+(parking spaces, bins, bicycles: dynamics.py), and the ground's reflectance and relief.
 
 Each stretch of street side (80-200 m) gets a character (houses, apartment blocks with
 courtyards, commercial, park, walls, industrial), so that places differ from each other.
