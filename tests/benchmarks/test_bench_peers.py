@@ -25,6 +25,13 @@ def _batch(clouds: list[np.ndarray]) -> MapBatch:
     return MapBatch.from_clouds(*clouds)
 
 
+def _scan_batch(scans: list[np.ndarray]) -> MapBatch:
+    """Raw scans (x, y, z, intensity) as the `scan` input."""
+    sizes = [len(c) for c in scans]
+    return MapBatch(scan=np.concatenate([np.asarray(c, np.float32)[:, :4] for c in scans]),
+                    scan_offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64))
+
+
 def _map_frame(seed: int, res: float = 0.5, radius: float = 30.0) -> np.ndarray:
     """Occupied-cell centres of a street-like local map: ground cells and a few dozen blocks."""
     rng = np.random.default_rng(seed)
@@ -53,13 +60,13 @@ def kitti_batch() -> MapBatch:
     paths = [KITTI_VELO / f"{i:06d}.bin" for i in (94, 95, 198, 199)]
     if not all(p.exists() for p in paths):
         pytest.skip("KITTI scans of sequence 00 are not present")
-    return _batch([np.fromfile(p, np.float32).reshape(-1, 4)[:, :3] for p in paths])
+    return _scan_batch([np.fromfile(p, np.float32).reshape(-1, 4) for p in paths])
 
 
 @pytest.mark.parametrize("name", sorted(DESCRIPTORS))
 def test_bench_describe_maps(benchmark, map_batch: MapBatch, name: str) -> None:
-    """Features of FRAMES map-like frames (ms/frame = mean / FRAMES)."""
-    desc = DESCRIPTORS[name]()
+    """Features of FRAMES map-like frames, the `points` input (ms/frame = mean / FRAMES)."""
+    desc = DESCRIPTORS[name]({"input": "points"})
     feats = benchmark(desc.describe, map_batch)
     assert feats.shape[0] == FRAMES and np.isfinite(feats).all()
     n = len(map_batch)
@@ -70,7 +77,7 @@ def test_bench_describe_maps(benchmark, map_batch: MapBatch, name: str) -> None:
 
 @pytest.mark.parametrize("name", sorted(DESCRIPTORS))
 def test_bench_describe_kitti_scans(benchmark, kitti_batch: MapBatch, name: str) -> None:
-    """Features of 4 raw KITTI scans (ms/frame = mean / 4)."""
+    """Features of 4 raw KITTI scans, the `scan` input (ms/frame = mean / 4)."""
     desc = DESCRIPTORS[name]()
     feats = benchmark(desc.describe, kitti_batch)
     n = len(kitti_batch)
