@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import hashlib
+import logging
 from abc import ABC, abstractmethod
 from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 
+log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class Frame:
@@ -108,6 +110,26 @@ class HeadSequence(Sequence):
 
     def identity(self) -> str:
         return f"{self.base.identity()}[:{self.n}]"
+
+
+class DropCounter:
+    """Bookkeeping of the non-finite points a reader drops: `dropped_points` in all,
+    `dropped_by_frame` per frame (a frame read twice counts once)."""
+
+    dropped_points: int = 0
+    dropped_by_frame: dict[int, int]
+
+    def count_dropped(self, i: int, dropped: int, where: str) -> None:
+        """Record `dropped` points of frame `i` (read from `where`) and log it once per frame."""
+        if not dropped:
+            return
+        if not hasattr(self, "dropped_by_frame"):
+            self.dropped_by_frame = {}
+        if i in self.dropped_by_frame:
+            return
+        self.dropped_by_frame[i] = dropped
+        self.dropped_points += dropped
+        log.warning("%s: dropped %d non-finite points (%d so far)", where, dropped, self.dropped_points)
 
 
 def dropped_points(seq: Sequence) -> int:

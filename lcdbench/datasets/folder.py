@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError, DataError
-from ..frames import Dataset, Sequence
+from ..frames import Dataset, DropCounter, Sequence
 from . import poses as P
 from .scan_files import SCAN_EXTENSIONS, read_scan
 
@@ -88,7 +88,7 @@ def times_from_names(files: list[Path]) -> np.ndarray | None:
     return times if len(times) and np.all(np.diff(times) > 0) else None
 
 
-class ScanFolderSequence(Sequence):
+class ScanFolderSequence(DropCounter, Sequence):
     """One folder of scans with its trajectory, read lazily (scans on demand).
 
     `dropped_points` counts non-finite points dropped so far, `unposed_scans` the scans dropped
@@ -155,11 +155,7 @@ class ScanFolderSequence(Sequence):
         pts, dropped = read_scan(self.files[i])
         if dropped:
             i %= len(self)
-            if i not in self.dropped_by_frame:
-                self.dropped_by_frame[i] = dropped
-                self.dropped_points += dropped
-            log.warning("%s: dropped %d non-finite points (%d so far in sequence %s)",
-                        self.files[i], dropped, self.dropped_points, self.id)
+            self.count_dropped(i, dropped, f"{self.files[i]} (sequence {self.id})")
         return pts
 
     def identity(self) -> str:

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
-from ..frames import Dataset, Sequence
+from ..frames import Dataset, DropCounter, Sequence
 
 log = logging.getLogger(__name__)
 
@@ -128,7 +128,7 @@ def lidar_to_camera(lidar_poses: np.ndarray, tr: np.ndarray) -> np.ndarray:
 
 
 # -- the dataset --------------------------------------------------------------------------
-class KittiSequence(Sequence):
+class KittiSequence(DropCounter, Sequence):
     """One sequence of the KITTI odometry layout, read lazily (only file names at open).
 
     `dropped_points` counts the non-finite points dropped so far (per frame in `dropped_by_frame`).
@@ -170,11 +170,7 @@ class KittiSequence(Sequence):
         pts, dropped = read_bin(self.files[i])
         if dropped:
             i %= len(self)
-            if i not in self.dropped_by_frame:
-                self.dropped_by_frame[i] = dropped
-                self.dropped_points += dropped
-            log.warning("%s: dropped %d non-finite points (%d so far in sequence %s)",
-                        self.files[i], dropped, self.dropped_points, self.id)
+            self.count_dropped(i, dropped, f"{self.files[i]} (sequence {self.id})")
         return pts
 
     def identity(self) -> str:

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError, DataError
-from ..frames import Dataset, Sequence
+from ..frames import Dataset, DropCounter, Sequence
 from . import poses as P
 from .folder import split_spec
 from .ros_messages import TFTree, cloud_points, stamp, transform_matrix
@@ -72,7 +72,7 @@ def _bag_files(path: Path) -> list[Path]:
     return [path] if path.is_file() else [p for p in sorted(path.iterdir()) if p.suffix in (".db3", ".mcap")]
 
 
-class BagSequence(Sequence):
+class BagSequence(DropCounter, Sequence):
     """One bag as a sequence: the scan index and poses are read at open, scans on demand."""
 
     def __init__(self, bag: Path, seq_id: str, opts: dict[str, Any]) -> None:
@@ -296,11 +296,7 @@ class BagSequence(Sequence):
         if msg is None:
             raise DataError(f"{self.bag}: scan {i} of {self.topic} (log time {t}) could not be read again")
         pts, dropped = cloud_points(msg, f"{self.bag} {self.topic} scan {i}")
-        if dropped and i not in self.dropped_by_frame:
-            self.dropped_by_frame[i] = dropped
-            self.dropped_points += dropped
-            log.warning("%s %s scan %d: dropped %d non-finite points (%d so far)", self.bag, self.topic, i, dropped,
-                        self.dropped_points)
+        self.count_dropped(i, dropped, f"{self.bag} {self.topic} scan {i}")
         return pts
 
     def identity(self) -> str:
