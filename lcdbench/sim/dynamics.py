@@ -98,8 +98,7 @@ class Dynamics:
     def boxes(self, t: float, centre: np.ndarray | None = None, radius: float = np.inf) -> np.ndarray:
         """The objects present at time t as boxes (k, 9) (world.BOX_COLS), those with a centre
         within `radius` of `centre` (x, y) on the ground plane."""
-        parts = [self._slot_boxes(t, centre, radius), self._mover_boxes(t), self._ped_boxes(t)]
-        out = np.concatenate(parts) if parts else np.zeros((0, 9))
+        out = np.concatenate([self._slot_boxes(t, centre, radius), self._mover_boxes(t), self._ped_boxes(t)])
         if centre is not None and np.isfinite(radius) and len(out):
             out = out[np.hypot(out[:, 0] - centre[0], out[:, 1] - centre[1]) <= radius]
         return out
