@@ -44,11 +44,15 @@ def _build(streets: list[np.ndarray], plane: np.ndarray, conf: C.CityConfig, see
     return build_world(streets, plane, conf, C.rng(C.STREAM_WORLD, seed), trim_ends=grid, markings=grid)
 
 
-def _dynamics(routes: list[np.ndarray], streets: list[np.ndarray], poses: np.ndarray, times: np.ndarray,
+def _dynamics(routes: list[np.ndarray] | int, streets: list[np.ndarray], poses: np.ndarray, times: np.ndarray,
               conf: C.CityConfig, seed: int, world: World) -> Dynamics:
-    """Build a scenario's dynamics (module level so that scenarios pickle)."""
+    """Build a scenario's dynamics (module level so that scenarios pickle). routes: the movers'
+    centre lines, or a count of movers driving the one street both ways (kept as a count so that
+    a long route is not pickled once per mover)."""
     from .traffic import build_dynamics
 
+    if isinstance(routes, int):
+        routes = [streets[0] if j % 2 == 0 else streets[0][::-1] for j in range(routes)]
     return build_dynamics(world, routes, streets, poses, times, conf, C.rng(C.STREAM_DYNAMIC, seed))
 
 
@@ -138,9 +142,8 @@ def along_route(route_poses: np.ndarray, seq: str = "00", frames: int | None = N
     from .traffic import traffic_count
 
     full_poses = poses_on_plane(xy, yaw, plane, sensor.mount_height_m)
-    n_cars = traffic_count([street])
-    traffic = [street if j % 2 == 0 else street[::-1] for j in range(n_cars)]
-    dyn = partial(_dynamics, traffic, [street], full_poses, np.asarray(times, np.float64) - float(times[0]), conf, k)
+    dyn = partial(_dynamics, traffic_count([street]), [street], full_poses, np.asarray(times, np.float64) - float(times[0]),
+                  conf, k)
     params = {"kind": "route", "route": digest, "seq": seq, "frames": n, "city": conf.as_dict(),
               "sensor": sensor.as_dict()}
     if clock:
