@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 import numpy as np
@@ -98,6 +99,22 @@ class Descriptor(ABC):
         if d.shape != (query.shape[0], ref.shape[0]):
             raise LcdError(f"descriptor {self.name!r} distance has shape {d.shape}")
         return d
+
+    def row_distances(self, ref: np.ndarray) -> Callable[[np.ndarray, int], np.ndarray]:
+        """For blockwise callers (the streaming matcher): a function (query rows, n) ->
+        distance(query rows, ref[:n]), entry for entry what `distance` gives. With the default
+        distance the references are converted and their squared norms taken once."""
+        if type(self)._distance is not Descriptor._distance:
+            return lambda query, n: self.distance(query, ref[:n])
+        r = ref.astype(np.float64)
+        rr = (r * r).sum(1)
+
+        def rows(query: np.ndarray, n: int) -> np.ndarray:
+            q = query.astype(np.float64)
+            d = (q * q).sum(1)[:, None] + rr[None, :n] - 2.0 * q @ r[:n].T
+            return np.maximum(d, 0.0).astype(np.float32)
+
+        return rows
 
     def _rotation_distance(self, query: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Minimum over the K headings (ties to the lowest k) and its arg-min."""

@@ -375,15 +375,13 @@ class SeqSLAM(Matcher):
         if not present.any():
             return Matches(pred, score)
 
-        c, ds, B = self.centre, self.ds, _BLOCK_ROWS
+        B = _BLOCK_ROWS
         best = np.empty(nq, dtype=np.int64)
         best_val = np.empty(nq)
         second = np.empty(nq)
         lone_rows: dict[int, np.ndarray] = {}
         half = self.rwindow // 2
-        spatial = {}
-        if self.score_kind == "ratio_dthresh":
-            spatial = {"ref_xy": np.asarray(self._geometry.ref_xy, np.float64), "radius_m": self._exclusion_m()}
+        spatial = self._spatial()
         # Runs of whole blocks, one per thread; every block is computed as in a single run
         # (rows are enhanced independently), so the result does not depend on the split.
         n_blocks = -(-nq // B)
@@ -399,7 +397,23 @@ class SeqSLAM(Matcher):
         else:
             with ThreadPoolExecutor(runs) as pool:
                 gmin = min(pool.map(run, range(runs)))
+        return self._scores(present, best, best_val, second, gmin, lone_rows, half, spatial)
 
+    def _spatial(self) -> dict[str, Any]:
+        """The second-best exclusion on the ground plane (`ratio_dthresh`), else {}."""
+        if self.score_kind != "ratio_dthresh":
+            return {}
+        return {"ref_xy": np.asarray(self._geometry.ref_xy, np.float64), "radius_m": self._exclusion_m()}
+
+    def _scores(self, present: np.ndarray, best: np.ndarray, best_val: np.ndarray, second: np.ndarray, gmin: float,
+                lone_rows: dict[int, np.ndarray], half: int, spatial: dict[str, Any]) -> Matches:
+        """Matches from every query's best anchor, its cost and the second best cost (step 3),
+        given the minimum of step 1 over all enhanced rows; `lone_rows` hold the enhanced rows of
+        queries without a finite trajectory. Shared by the full-matrix and streaming paths."""
+        nq = len(present)
+        c, ds = self.centre, self.ds
+        pred = np.full(nq, -1, dtype=np.int64)
+        score = np.full(nq, -np.inf)
         # The shift of step 1 (minimum 0) adds -gmin per query frame present in the window.
         cum = np.concatenate([[0], np.cumsum(present)])
         q = np.arange(nq)
