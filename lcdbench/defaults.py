@@ -11,6 +11,10 @@ HELDOUT_SEQUENCE = "09"
 #: `lcdbench score`: the protocol, and the feature distance (the Descriptor default, eq. 6).
 SCORE_PROTOCOL = "revisit"
 SCORE_DISTANCE = "sqeuclidean"
+#: `lcdbench score --streaming auto`: the streaming matcher path above this many frames (the
+#: full (n, n) float32 matrix of 10 000 frames is 400 MB; both paths give the same matches on the
+#: same distances, tests/test_streaming.py).
+STREAMING_FRAMES = 10_000
 #: Test-time rotation search: query maps at this many headings (1 = no search).
 ROTATIONS = 1
 #: Map frame (mapper option `frame`): `heading` (axes turned with the viewpoint) or `world`.

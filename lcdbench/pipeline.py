@@ -231,6 +231,9 @@ class SequenceDistances:
     rotation_argmin: np.ndarray | None = None
     cut_s: float = 0.0
     query_describe_s: float = 0.0
+    #: Set (a `lcdbench.matchers.streaming.RowSource`): the distances are served by blocks of
+    #: query rows to the streaming matcher path; `dist` and `allowed` are then unused.
+    stream: Any = None
 
 
 def _describe_sets(seq: Sequence, descriptor: Descriptor, viewpoints: dict[str, np.ndarray], sets: dict[str, Any],
@@ -350,10 +353,17 @@ def _metrics(where: str, protocol: Protocol, arrays: dict[str, np.ndarray]) -> d
     return m
 
 
-def match_sequence(sd: SequenceDistances, protocol: Protocol, matcher: Any) -> tuple[dict[str, np.ndarray], float]:
-    """Per-query arrays of one sequence under one matcher, and the matching wall time."""
+def match_sequence(sd: SequenceDistances, protocol: Protocol, matcher: Any,
+                   executor: Any = None) -> tuple[dict[str, np.ndarray], float]:
+    """Per-query arrays of one sequence under one matcher, and the matching wall time; with
+    `sd.stream` by the streaming path (its query blocks on `executor`, e.g. dask, when given)."""
     t0 = time.perf_counter()
-    matches = matcher.match(sd.dist, sd.allowed, sd.geometry)
+    if sd.stream is not None:
+        from .matchers.streaming import stream_match
+
+        matches = stream_match(matcher, sd.stream, sd.geometry, executor)
+    else:
+        matches = matcher.match(sd.dist, sd.allowed, sd.geometry)
     matching_s = time.perf_counter() - t0
     n = sd.n_frames
     arrays = {

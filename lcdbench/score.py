@@ -32,6 +32,8 @@ from .result import Result
 log = logging.getLogger(__name__)
 
 DEFAULT_DISTANCE = defaults.SCORE_DISTANCE
+#: Values of `score(streaming=...)` / `lcdbench score --streaming`.
+STREAMING = ("auto", "on", "off")
 
 
 class ExternalFeatures(Descriptor):
@@ -110,9 +112,14 @@ def _file_hash(*paths: str | Path | None) -> str:
 def score(features: str | Path, poses: str | Path, protocol: Protocol, matcher: str = defaults.MATCHER,
           matcher_conf: dict[str, Any] | None = None, out_dir: str | Path | None = None,
           calib: str | Path | None = None, name: str | None = None, sequence: str | None = None,
-          distance: str = DEFAULT_DISTANCE, simulated: bool = False, command: str | None = None) -> Result:
+          distance: str = DEFAULT_DISTANCE, simulated: bool = False, command: str | None = None,
+          streaming: str = "auto", executor: Any = None) -> Result:
     """Score features under a protocol and matcher; save and return the Result (default folder
-    `results/file-<poses>/external:<name>__...`). Every input is checked before anything is written."""
+    `results/file-<poses>/external:<name>__...`). Every input is checked before anything is written.
+
+    `streaming`: "on" matches blocks of query rows without the full distance matrix
+    (`lcdbench.matchers.streaming`), "off" on the full matrix, "auto" streams above
+    `defaults.STREAMING_FRAMES` frames; `executor` (e.g. a DaskExecutor) runs the blocks."""
     from .pipeline import RunConfig, SequenceDistances, _metrics, default_run_dir, fingerprint, match_sequence
 
     features, poses = Path(features), Path(poses)
@@ -124,22 +131,35 @@ def score(features: str | Path, poses: str | Path, protocol: Protocol, matcher: 
     if query is None and protocol.is_noisy:
         raise ConfigError(f"{features}: protocol {protocol.name} perturbs the query viewpoints; give an .npz with "
                           "'ref' and 'query' features (query i seen from frame i's perturbed viewpoint)")
+    if streaming not in STREAMING:
+        raise ConfigError(f"streaming must be one of {', '.join(STREAMING)}, got {streaming!r}")
+    if executor is not None and streaming == "off":
+        raise ConfigError("an executor runs blocks of the streaming path: it needs streaming on or auto")
     descriptor = _distance_plugin(distance)
     m = registry.create("matcher", matcher, matcher_conf or {})
+    stream = streaming == "on" or (streaming == "auto" and n > defaults.STREAMING_FRAMES) or executor is not None
     seq_id = sequence or poses.stem
     label = f"external:{name or features.stem}"
 
     xy_yaw = pose_xy_yaw(T)
     query_vp = protocol.query_viewpoints(xy_yaw, seq_id) if protocol.is_noisy else xy_yaw
     t0 = time.perf_counter()
-    dist = descriptor.distance(query if query is not None else ref, ref)
+    source = None
+    if stream:  # distances computed block by block inside the matching
+        from .matchers.streaming import FeatureRows
+
+        source = FeatureRows(descriptor, query if query is not None else ref, ref,
+                             protocol.exclusion_frames if protocol.mode == "revisit" else None)
+        dist, allowed = np.zeros((0, 0), np.float32), None
+    else:
+        dist, allowed = descriptor.distance(query if query is not None else ref, ref), protocol.candidates(n)
     distance_s = time.perf_counter() - t0
     geometry = MatchGeometry(xy_yaw[:, :2], query_vp[:, :2], protocol.d_thresh_m)
     sd = SequenceDistances(seq_id=seq_id, n_frames=n, xy_yaw=xy_yaw, query_viewpoint=query_vp, dist=dist,
-                           allowed=protocol.candidates(n), geometry=geometry, scan_s=np.nan, sets_in_pass=0,
+                           allowed=allowed, geometry=geometry, scan_s=np.nan, sets_in_pass=0,
                            mapping_s=np.nan, describe_s=np.nan, n_described=0, distance_s=distance_s,
-                           maps_from_cache=False)
-    arrays, matching_s = match_sequence(sd, protocol, m)
+                           maps_from_cache=False, stream=source)
+    arrays, matching_s = match_sequence(sd, protocol, m, executor)
     metrics = _metrics(f"sequence {seq_id}", protocol, arrays)
 
     config = RunConfig(descriptor=label, protocol=protocol, dataset=f"file:{poses}", sequences=(seq_id,),
@@ -147,7 +167,8 @@ def score(features: str | Path, poses: str | Path, protocol: Protocol, matcher: 
     from . import __version__
 
     external = {"features": str(features), "poses": str(poses), "calib": None if calib is None else str(calib),
-                "distance": distance, "shape": list(ref.shape), "query_features": query is not None}
+                "distance": distance, "shape": list(ref.shape), "query_features": query is not None,
+                "streaming": stream, "executor": getattr(executor, "name", None) if stream else None}
     fields = {
         "config": config.to_dict(),
         "descriptor": _file_hash(features) + ":" + descriptor.param_hash(),

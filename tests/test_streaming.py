@@ -196,3 +196,60 @@ def test_errors() -> None:
         FeatureRows(ExternalFeatures(), np.zeros((4, 3), np.float32), np.zeros((4, 2), np.float32))
     empty = stream_match(Nearest(), MatrixRows(np.zeros((3, 0), np.float32)))
     assert empty.pred_ref.tolist() == [-1, -1, -1] and np.isneginf(empty.score).all()
+
+
+def _route_files(tmp_path, n: int, integer: bool = True):
+    from synthetic_route import route
+
+    from lcdbench.datasets.poses import write_tum
+
+    feats, poses = route(n, dim=32, seed=1, segment=60, integer=integer)
+    np.save(tmp_path / "feats.npy", feats)
+    write_tum(tmp_path / "route.txt", np.arange(n) / 10.0, poses)
+    return tmp_path / "feats.npy", tmp_path / "route.txt"
+
+
+def _saved(run_dir) -> tuple[dict, dict[str, np.ndarray]]:
+    import json
+
+    d = json.loads((run_dir / "result.json").read_text())
+    with np.load(run_dir / "arrays.npz", allow_pickle=False) as z:
+        return {"metrics": d["metrics"], "per_sequence": d["per_sequence"]}, {k: z[k] for k in z.files}
+
+
+@pytest.mark.parametrize("matcher", ["seqslam", "openseqslam", "nearest"])
+def test_score_streaming_equals_full_matrix(tmp_path, matcher: str) -> None:
+    """`lcdbench score --streaming on` writes the metrics and per-query arrays of `--streaming off`."""
+    from click.testing import CliRunner
+
+    from lcdbench.cli import cli
+
+    feats, poses = _route_files(tmp_path, 700)
+    runs = {}
+    for mode in ("off", "on"):
+        res = CliRunner().invoke(cli, ["score", "-f", str(feats), "-P", str(poses), "-m", matcher, "--streaming", mode,
+                                       "--out", str(tmp_path / mode)])
+        assert res.exit_code == 0, res.output
+        runs[mode] = _saved(tmp_path / mode)
+    (ja, xa), (jb, xb) = runs["off"], runs["on"]
+    assert ja == jb
+    assert xa.keys() == xb.keys()
+    for k in xa:
+        np.testing.assert_array_equal(xa[k], xb[k], err_msg=k)
+    assert xb["has_true_match"].any() and (xb["pred_ref"] >= 0).any()
+
+
+def test_score_streams_above_the_threshold(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from lcdbench import defaults
+    from lcdbench.score import score
+
+    feats, poses = _route_files(tmp_path, 300)
+    proto = load_protocol("revisit")
+    monkeypatch.setattr(defaults, "STREAMING_FRAMES", 299)
+    assert score(feats, poses, proto, out_dir=tmp_path / "a").info["external"]["streaming"] is True
+    monkeypatch.setattr(defaults, "STREAMING_FRAMES", 300)
+    assert score(feats, poses, proto, out_dir=tmp_path / "b").info["external"]["streaming"] is False
+    with pytest.raises(ConfigError, match="streaming must be one of"):
+        score(feats, poses, proto, streaming="yes")
+    with pytest.raises(ConfigError, match="needs streaming on or auto"):
+        score(feats, poses, proto, streaming="off", executor=InlineExecutor())

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import functools
+
 import click
 
 from .. import defaults
+from ..errors import LcdError
 from ._common import parse_settings
 
 
@@ -25,15 +28,26 @@ from ._common import parse_settings
               help="'sqeuclidean' (eq. 6 of the paper), or a descriptor plugin whose distance to use (e.g. sad, scancontext).")
 @click.option("--seed", type=int, default=None, help="Noise seed of the protocol (default: the protocol's).")
 @click.option("--simulated", is_flag=True, help="The features come from simulated data: label the result SIMULATED.")
+@click.option("--streaming", type=click.Choice(["auto", "on", "off"]), default="auto", show_default=True,
+              help="Match blocks of query rows without the full distance matrix (memory O(block x n)): "
+                   f"auto = above {defaults.STREAMING_FRAMES} frames.")
+@click.option("--executor", type=click.Choice(["local", "dask"]), default=None,
+              help="Where the streaming path's query blocks run: local threads, or a dask.distributed cluster "
+                   "(needs the dask extra). Default: local, or dask when --scheduler is given.")
+@click.option("--scheduler", metavar="ADDRESS", default=None,
+              help="Address of a running dask scheduler (tcp://host:port); without it --executor dask starts a LocalCluster.")
+@click.option("--jobs", "-j", type=int, default=2, show_default=True, help="Worker processes of the LocalCluster of --executor dask.")
 @click.option("--out", "-o", type=click.Path(file_okay=False), default=None,
               help=f"Run folder (default: {defaults.RESULTS_DIR}/file-<poses>/external-<name>__<protocol>__<matcher>__...).")
 def command(features: str, poses: str, protocol: str, matcher: str, msets: tuple[str, ...], calib: str | None,
             name: str | None, sequence: str | None, distance: str, seed: int | None, simulated: bool,
-            out: str | None) -> None:
+            streaming: str, executor: str | None, scheduler: str | None, jobs: int, out: str | None) -> None:
     """Score FEATURES computed anywhere against POSES under a protocol and matcher.
 
     Writes result.json and arrays.npz as `lcdbench run` does (descriptor external:<name>), so
-    `lcdbench report` shows the run beside ordinary ones, and prints the table.
+    `lcdbench report` shows the run beside ordinary ones, and prints the table. Long sequences
+    (10^5 frames) are matched by the streaming path, on this machine or, with --executor dask,
+    on dask.distributed workers (a lost worker's blocks are computed again).
     """
     from ..protocol import load_protocol
     from ..score import score
@@ -44,8 +58,22 @@ def command(features: str, poses: str, protocol: str, matcher: str, msets: tuple
         proto = proto.with_seed(seed)
     from . import INVOCATION
 
-    result = score(features, poses, proto, matcher=matcher, matcher_conf=parse_settings(msets, "--matcher-set"),
-                   out_dir=out, calib=calib, name=name, sequence=sequence, distance=distance, simulated=simulated,
-                   command=INVOCATION)
+    executor = executor or ("dask" if scheduler else "local")
+    if scheduler and executor != "dask":
+        raise LcdError("--scheduler needs --executor dask")
+    if jobs < 1:
+        raise LcdError(f"--jobs must be >= 1, got {jobs}")
+    run = functools.partial(score, features, poses, proto, matcher=matcher,
+                            matcher_conf=parse_settings(msets, "--matcher-set"), out_dir=out, calib=calib, name=name,
+                            sequence=sequence, distance=distance, simulated=simulated, command=INVOCATION,
+                            streaming=streaming)
+    if executor == "dask":
+        from ..executors_dask import DaskExecutor
+
+        with DaskExecutor(scheduler, jobs) as ex:
+            click.echo(ex.dashboard_note, err=True)
+            result = run(executor=ex)
+    else:
+        result = run()
     click.echo(run_summary(result))
     click.echo(f"\nsaved {result.info['run_dir']}")
