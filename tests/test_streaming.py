@@ -147,9 +147,9 @@ def test_float_features_agree_to_float32_rounding(monkeypatch: pytest.MonkeyPatc
 
 def test_streaming_never_holds_the_matrix(monkeypatch: pytest.MonkeyPatch) -> None:
     """Peak memory of streaming SeqSLAM in revisit mode stays far below one (n, n) float32 matrix."""
-    monkeypatch.setattr(streaming, "CHUNK_BYTES", 32 * 3000 * 64)
+    monkeypatch.setattr(streaming, "CHUNK_BYTES", 32 * 6000 * 64)  # chunks of 64 rows
     rng = np.random.default_rng(5)
-    n = 3000
+    n = 6000
     feats = rng.standard_normal((n, 8)).astype(np.float32)
     geometry = _route(n, rng)
     m = SeqSLAM()

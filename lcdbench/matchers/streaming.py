@@ -40,7 +40,7 @@ import numpy as np
 
 from ..errors import ConfigError, LcdError
 from ..matcher import MatchGeometry, Matcher, Matches
-from ..threads import kernel_threads
+from ..threads import kernel_threads, one_blas_thread
 from .nearest import Nearest
 from .seqslam import _BLOCK_ROWS, SeqSLAM, _best_and_second, _enhance_rows
 
@@ -154,23 +154,35 @@ class FeatureRows(RowSource):
         return int(max(_BLOCK_ROWS, min(1024, rows // _BLOCK_ROWS * _BLOCK_ROWS)))
 
     def reader(self) -> Reader:
-        """Distances by chunks of `chunk_rows` queries (each up to its last candidate), cached."""
+        """Distances by chunks of `chunk_rows` queries, each up to its last candidate, on a
+        fixed grid of rows (chunk k: rows k * chunk_rows ..), so that every distance comes from
+        the same computation however the queries are split into ranges, threads or tasks
+        (BLAS may round the same product differently in differently shaped calls); the last
+        two chunks are kept."""
         distance = self.descriptor.row_distances(self.ref)
-        chunk = self.chunk_rows()
-        cache: dict[str, Any] = {"lo": 0, "hi": 0, "d": np.zeros((0, 0), np.float32)}
+        size = self.chunk_rows()
+        cache: dict[int, np.ndarray] = {}
 
-        def read(lo: int, hi: int, n: int) -> tuple[np.ndarray, np.ndarray | None]:
-            if not (cache["lo"] <= lo and hi <= cache["hi"]):
-                a, b = lo, min(self.n_query, max(hi, lo + chunk))
+        def chunk(k: int) -> np.ndarray:
+            if k not in cache:
+                a, b = k * size, min(self.n_query, (k + 1) * size)
                 cols = self.max_candidate(a, b) + 1
                 d = distance(self.query[a:b], cols) if cols > 0 else np.zeros((b - a, 0), np.float32)
                 if not np.isfinite(d).all():
                     raise LcdError(f"descriptor {self.descriptor.name!r}: non-finite distances")
-                cache.update(lo=a, hi=b, d=d)
-            d = cache["d"][lo - cache["lo"] : hi - cache["lo"]]
+                for old in sorted(cache)[:-1]:
+                    del cache[old]
+                cache[k] = d
+            return cache[k]
+
+        def read(lo: int, hi: int, n: int) -> tuple[np.ndarray, np.ndarray | None]:
             out = np.zeros((hi - lo, n), np.float32)
-            k = min(n, d.shape[1])
-            out[:, :k] = d[:, :k]
+            for k in range(lo // size, (hi - 1) // size + 1 if hi > lo else 0):
+                d = chunk(k)
+                a = max(lo, k * size)
+                b = min(hi, k * size + len(d))
+                cols = min(n, d.shape[1])
+                out[a - lo : b - lo, :cols] = d[a - k * size : b - k * size, :cols]
             if self.exclusion is None:
                 return out, None
             return out, np.arange(n)[None, :] < (np.arange(lo, hi) - self.exclusion)[:, None]
@@ -327,7 +339,8 @@ def match_range(task: tuple[_Job, int, int]) -> Any:
     """The part of the matches of queries q_lo..q_hi - 1 (task = (job, q_lo, q_hi)): a task
     that runs anywhere (a thread, a dask worker)."""
     job, q_lo, q_hi = task
-    return _run_range(job, q_lo, q_hi)
+    with one_blas_thread():
+        return _run_range(job, q_lo, q_hi)
 
 
 def query_ranges(n_query: int, parts: int, masked: bool) -> list[tuple[int, int]]:
@@ -344,7 +357,14 @@ def stream_match(matcher: Matcher, source: RowSource, geometry: MatchGeometry | 
                  executor: Any = None) -> Matches:
     """Matches of every query of `source`, equal to `matcher.match` on the full matrix and mask;
     blocks on this process's threads, or with `executor` (an `Executor`; a `DaskExecutor`
-    gets the job scattered to its workers once) as its tasks."""
+    gets the job scattered to its workers once) as its tasks. BLAS runs on one thread in every
+    block (the blocks are the parallelism), so the distances, and the matches, are the same
+    bits wherever a block runs."""
+    with one_blas_thread():
+        return _stream_match(matcher, source, geometry, executor)
+
+
+def _stream_match(matcher: Matcher, source: RowSource, geometry: MatchGeometry | None, executor: Any) -> Matches:
     if not isinstance(matcher, (SeqSLAM, Nearest)):
         raise ConfigError(f"matcher {matcher.name!r} has no streaming path (seqslam, openseqslam and nearest have)")
     nq, nr = source.shape
