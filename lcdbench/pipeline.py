@@ -270,13 +270,15 @@ def _describe_sets(seq: Sequence, descriptor: Descriptor, viewpoints: dict[str, 
 
 def sequence_distances(
     seq: Sequence, protocol: Protocol, descriptor: Descriptor, mapper_conf: dict[str, Any] | None = None,
-    rotations: int = defaults.ROTATIONS,
+    rotations: int = defaults.ROTATIONS, stream: bool = False,
 ) -> SequenceDistances:
     """Maps (cached), features and the query x reference distance matrix of one sequence.
 
     With rotations = K > 1 (and a descriptor that is not rotation invariant) the queries are
     described at their K headings (+ 2 pi k / K, cut in the mapping pass) and the distance is
-    Descriptor.rotation_distance over them (by default the minimum)."""
+    Descriptor.rotation_distance over them (by default the minimum). With `stream` (and no
+    rotation search) no matrix is computed: `stream` of the result serves the distances by
+    blocks of query rows to the streaming matcher path."""
     from .frames import TimedSequence
     from .mapping.build import (extract_view_maps, frame_viewpoints, map_frame, rotated_viewpoints, rotation_fraction,
                                 rotation_key)
@@ -319,8 +321,14 @@ def sequence_distances(
     n_described = sum(len(f) for f in feats.values())
 
     t0 = time.perf_counter()
-    argmin = None
-    if K == 1:
+    argmin = source = None
+    if K == 1 and stream:
+        from .matchers.streaming import FeatureRows
+
+        source = FeatureRows(descriptor, feats[qname], feats["ref"],
+                             protocol.exclusion_frames if protocol.mode == "revisit" else None)
+        dist = np.zeros((0, 0), np.float32)
+    elif K == 1:
         dist = descriptor.distance(feats[qname], feats["ref"])
     else:
         dist, argmin = descriptor.rotation_distance(np.stack([feats[k] for k in qkeys]), feats["ref"])
@@ -328,9 +336,9 @@ def sequence_distances(
     query_vp = viewpoints.get("query", xy_yaw)
     geometry = MatchGeometry(xy_yaw[:, :2], query_vp[:, :2], protocol.d_thresh_m)
     return SequenceDistances(
-        seq.id, len(seq), xy_yaw, query_vp, dist, protocol.candidates(len(seq)), geometry,
-        scan_s, sets_in_pass, mapping_s, describe_s, n_described, distance_s, from_cache, dropped,
-        K, argmin, cut_s, query_describe_s,
+        seq.id, len(seq), xy_yaw, query_vp, dist, None if source is not None else protocol.candidates(len(seq)),
+        geometry, scan_s, sets_in_pass, mapping_s, describe_s, n_described, distance_s, from_cache, dropped,
+        K, argmin, cut_s, query_describe_s, source,
     )
 
 
@@ -394,7 +402,10 @@ def _matched_rotation(sd: SequenceDistances, pred_ref: np.ndarray) -> np.ndarray
 def _run_sequence(
     seq: Sequence, config: RunConfig, descriptor: Descriptor, matcher: Any
 ) -> _SequenceOutcome:
-    sd = sequence_distances(seq, config.protocol, descriptor, config.mapper_conf, config.rotations)
+    from .matchers.streaming import streams
+
+    sd = sequence_distances(seq, config.protocol, descriptor, config.mapper_conf, config.rotations,
+                            stream=streams(matcher, len(seq)))
     arrays, matching_s = match_sequence(sd, config.protocol, matcher)
     metrics = _metrics(f"sequence {sd.seq_id}", config.protocol, arrays)
     return _SequenceOutcome(

@@ -253,3 +253,28 @@ def test_score_streams_above_the_threshold(tmp_path, monkeypatch: pytest.MonkeyP
         score(feats, poses, proto, streaming="yes")
     with pytest.raises(ConfigError, match="needs streaming on or auto"):
         score(feats, poses, proto, streaming="off", executor=InlineExecutor())
+
+
+def test_run_streams_long_sequences_with_the_same_result(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """`lcdbench run` above defaults.STREAMING_FRAMES: no distance matrix, the same arrays and
+    metrics (SAD's L1 distance sums each entry in a fixed order, so the rows are exact)."""
+    import json
+
+    from lcdbench import defaults
+    from lcdbench.pipeline import RunConfig, run
+
+    def go(name: str):
+        cfg = RunConfig(descriptor="sad", protocol=load_protocol("T10_R1.5"), sequences=("00",), frames=50)
+        return run(cfg, tmp_path / name)
+
+    full = go("full")
+    monkeypatch.setattr(defaults, "STREAMING_FRAMES", 49)
+    calls = []
+    real = streaming.stream_match
+    monkeypatch.setattr(streaming, "stream_match", lambda *a, **k: calls.append(1) or real(*a, **k))
+    streamed = go("streamed")
+    assert calls
+    assert json.dumps(full.metrics, sort_keys=True) == json.dumps(streamed.metrics, sort_keys=True)
+    assert 0 < full.metrics["roc_auc"] < 1
+    for k, v in full.arrays.items():
+        np.testing.assert_array_equal(v, streamed.arrays[k], err_msg=k)

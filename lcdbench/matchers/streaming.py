@@ -353,6 +353,14 @@ def query_ranges(n_query: int, parts: int, masked: bool) -> list[tuple[int, int]
     return [(a, b) for a, b in zip(edges[:-1], edges[1:]) if b > a]
 
 
+def streams(matcher: Matcher, n_frames: int) -> bool:
+    """Whether `lcdbench run` matches a sequence of `n_frames` by the streaming path: above
+    defaults.STREAMING_FRAMES, for the matchers that have one."""
+    from .. import defaults
+
+    return isinstance(matcher, (SeqSLAM, Nearest)) and n_frames > defaults.STREAMING_FRAMES
+
+
 def stream_match(matcher: Matcher, source: RowSource, geometry: MatchGeometry | None = None,
                  executor: Any = None) -> Matches:
     """Matches of every query of `source`, equal to `matcher.match` on the full matrix and mask;
