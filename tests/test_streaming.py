@@ -278,3 +278,15 @@ def test_run_streams_long_sequences_with_the_same_result(tmp_path, monkeypatch: 
     assert 0 < full.metrics["roc_auc"] < 1
     for k, v in full.arrays.items():
         np.testing.assert_array_equal(v, streamed.arrays[k], err_msg=k)
+
+
+def test_feature_rows_last_candidates() -> None:
+    z = np.zeros((30, 2), np.float32)
+    for exclusion in (None, 0, 4, 40):
+        src = FeatureRows(ExternalFeatures(), z, z[:25], exclusion)
+        allowed = np.ones((30, 25), bool) if exclusion is None else _revisit(30, exclusion)[:, :25]
+        last = MatrixRows(np.zeros((30, 25)), allowed).last_candidates()
+        np.testing.assert_array_equal(src.last_candidates(), last)
+        for lo, hi in [(-5, 3), (0, 30), (7, 8), (20, 40), (31, 35)]:
+            want = int(last[max(lo, 0) : min(hi, 30)].max()) if min(hi, 30) > max(lo, 0) else -1
+            assert src.max_candidate(lo, hi) == want, (exclusion, lo, hi)

@@ -148,6 +148,15 @@ class FeatureRows(RowSource):
         last = np.minimum(q - self.exclusion - 1, self.n_ref - 1)
         return np.where(last >= 0, last, -1)
 
+    def max_candidate(self, lo: int, hi: int) -> int:
+        """The largest candidate index of queries lo..hi - 1 (clipped to the sequence), -1 if none."""
+        lo, hi = max(lo, 0), min(hi, self.n_query)
+        if hi <= lo:
+            return -1
+        if self.exclusion is None:
+            return self.n_ref - 1
+        return max(-1, min(hi - 2 - self.exclusion, self.n_ref - 1))
+
     def chunk_rows(self) -> int:
         """Query rows whose distances are computed in one call (CHUNK_BYTES, a multiple of 16)."""
         rows = CHUNK_BYTES // (32 * max(1, self.n_ref))
