@@ -169,9 +169,11 @@ def test_rotation_distance_checks_shapes() -> None:
         sad.rotation_distance(np.zeros((3, 4), np.float32), np.zeros((3, 4), np.float32))
 
 
-def test_run_names_record_and_arrays(tmp_path: Path) -> None:
+def test_run_names_record_and_arrays(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """K is in the folder name (only when > 1), result.json and the fingerprint; arrays.npz
     holds the heading that matched; invariant descriptors search nothing."""
+    # A cold cache of its own: sets cut by earlier tests would be cache hits, not in the pass.
+    monkeypatch.setenv("LCDBENCH_CACHE", str(tmp_path / "cache"))
     proto = load_protocol("T1_R1")
     plain = RunConfig(descriptor="sad", protocol=proto, sequences=("00",), frames=30)
     searched = RunConfig(descriptor="sad", protocol=proto, sequences=("00",), frames=30, rotations=6)
