@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
+import sys
 import subprocess
 from pathlib import Path
 
@@ -47,8 +47,8 @@ def files(tmp_path_factory: pytest.TempPathFactory):
 
 def _score(feats: Path, poses: Path, out: Path, extra: list[str]) -> tuple[dict, int]:
     """Run `lcdbench score` in a child process; its result.json and peak RSS (bytes)."""
-    exe = shutil.which("lcdbench")
-    cmd = [exe, "score", "-f", str(feats), "-P", str(poses), "--streaming", "on", "--out", str(out), *extra]
+    # The interpreter running the tests, not PATH: CI calls .venv/bin/python without activating it.
+    cmd = [sys.executable, "-c", "from lcdbench.cli import main; main()", "score", "-f", str(feats), "-P", str(poses), "--streaming", "on", "--out", str(out), *extra]
     proc = subprocess.Popen(cmd, env={**os.environ, "LCDBENCH_PROGRESS": "0"}, stdout=subprocess.DEVNULL)
     _, status, usage = os.wait4(proc.pid, 0)
     proc.returncode = os.waitstatus_to_exitcode(status)  # reaped here: tell Popen
