@@ -7,6 +7,7 @@ import logging
 from abc import ABC, abstractmethod
 from collections.abc import Iterator
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -85,6 +86,38 @@ class Dataset(ABC):
     def spec(self) -> str:
         """The dataset spec that recreates this dataset (`name` or `name:arg`)."""
         return self.name if self.arg is None else f"{self.name}:{self.arg}"
+
+
+class RecordingDataset(Dataset):
+    """A dataset of recordings, each one sequence (a folder of scans, a bag): subclasses list
+    them in `members()` (sequence id -> path) and open one with `open_member`."""
+
+    def describe(self) -> str:
+        """The dataset as an error message names it."""
+        return f"{self.name} dataset {self.arg}"
+
+    @abstractmethod
+    def members(self) -> dict[str, Path]:
+        """Sequence id -> the recording's path, in order."""
+
+    @abstractmethod
+    def open_member(self, path: Path, sequence: str) -> Sequence:
+        """Open the recording at `path` as sequence `sequence`."""
+
+    def sequences(self) -> list[str]:
+        return list(self.members())
+
+    def default_sequences(self) -> list[str]:
+        """Every recording (the protocol's test sequence ids mean nothing here)."""
+        return self.sequences()
+
+    def open(self, sequence: str) -> Sequence:
+        from .errors import ConfigError
+
+        members = self.members()
+        if sequence not in members:
+            raise ConfigError(f"{self.describe()} has no sequence {sequence!r}; known: {', '.join(members)}")
+        return self.open_member(members[sequence], sequence)
 
 
 class HeadSequence(Sequence):

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError, DataError
-from ..frames import Dataset, DropCounter, Sequence
+from ..frames import DropCounter, RecordingDataset, Sequence
 from . import poses as P
 from .scan_files import SCAN_EXTENSIONS, read_scan
 
@@ -171,7 +171,7 @@ class ScanFolderSequence(DropCounter, Sequence):
         return "folder-" + h.hexdigest()[:16]
 
 
-class FolderDataset(Dataset):
+class FolderDataset(RecordingDataset):
     """Scans in a folder with a KITTI or TUM trajectory (`--dataset folder:PATH[,KEY=VALUE...]`);
     a folder of such folders holds one sequence each."""
 
@@ -183,7 +183,7 @@ class FolderDataset(Dataset):
         if not self.root.is_dir():
             raise DataError(f"{self.root}: not a folder of scans")
 
-    def _folders(self) -> dict[str, Path]:
+    def members(self) -> dict[str, Path]:
         if scan_files(self.root):
             return {Path(os.path.abspath(self.root)).name: self.root}
         subs = {p.name: p for p in sorted(self.root.iterdir()) if p.is_dir() and scan_files(p)}
@@ -191,15 +191,8 @@ class FolderDataset(Dataset):
             raise DataError(f"{self.root}: no scans ({', '.join(SCAN_EXTENSIONS)}) in it or its subfolders")
         return subs
 
-    def sequences(self) -> list[str]:
-        return list(self._folders())
+    def describe(self) -> str:
+        return f"folder dataset {self.root}"
 
-    def default_sequences(self) -> list[str]:
-        """Every sequence of the folder (the protocol's test sequence ids mean nothing here)."""
-        return self.sequences()
-
-    def open(self, sequence: str) -> ScanFolderSequence:
-        folders = self._folders()
-        if sequence not in folders:
-            raise ConfigError(f"folder dataset {self.root} has no sequence {sequence!r}; known: {', '.join(folders)}")
-        return ScanFolderSequence(folders[sequence], sequence, self.opts)
+    def open_member(self, path: Path, sequence: str) -> ScanFolderSequence:
+        return ScanFolderSequence(path, sequence, self.opts)

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError, DataError
-from ..frames import Dataset, DropCounter, Sequence
+from ..frames import DropCounter, RecordingDataset, Sequence
 from . import poses as P
 from .folder import split_spec
 from .ros_messages import TFTree, cloud_points, stamp, transform_matrix
@@ -322,7 +322,7 @@ def _is_bag(p: Path) -> bool:
     return (p.is_file() and p.suffix == ".bag") or (p.is_dir() and (p / "metadata.yaml").is_file())
 
 
-class RosbagDataset(Dataset):
+class RosbagDataset(RecordingDataset):
     """ROS 1 / ROS 2 bags (`--dataset rosbag:PATH[,KEY=VALUE...]`): one bag, or a folder of bags,
     one sequence a bag."""
 
@@ -334,7 +334,7 @@ class RosbagDataset(Dataset):
         if not self.path.exists():
             raise DataError(f"{self.path}: no such bag or folder")
 
-    def _bags(self) -> dict[str, Path]:
+    def members(self) -> dict[str, Path]:
         if _is_bag(self.path):
             return {self.path.stem if self.path.is_file() else Path(os.path.abspath(self.path)).name: self.path}
         bags = {(p.stem if p.is_file() else p.name): p for p in sorted(self.path.iterdir()) if _is_bag(p)}
@@ -342,15 +342,8 @@ class RosbagDataset(Dataset):
             raise DataError(f"{self.path}: not a ROS 1 .bag, a ROS 2 bag folder (metadata.yaml) or a folder of bags")
         return bags
 
-    def sequences(self) -> list[str]:
-        return list(self._bags())
+    def describe(self) -> str:
+        return f"rosbag dataset {self.path}"
 
-    def default_sequences(self) -> list[str]:
-        """Every bag (the protocol's test sequence ids mean nothing here)."""
-        return self.sequences()
-
-    def open(self, sequence: str) -> BagSequence:
-        bags = self._bags()
-        if sequence not in bags:
-            raise ConfigError(f"rosbag dataset {self.path} has no sequence {sequence!r}; known: {', '.join(bags)}")
-        return BagSequence(bags[sequence], sequence, self.opts)
+    def open_member(self, path: Path, sequence: str) -> BagSequence:
+        return BagSequence(path, sequence, self.opts)
