@@ -373,6 +373,11 @@ def match_sequence(sd: SequenceDistances, protocol: Protocol, matcher: Any,
     else:
         matches = matcher.match(sd.dist, sd.allowed, sd.geometry)
     matching_s = time.perf_counter() - t0
+    return query_arrays(sd, protocol, matches), matching_s
+
+
+def query_arrays(sd: SequenceDistances, protocol: Protocol, matches: Any) -> dict[str, np.ndarray]:
+    """The per-query arrays (arrays.npz) of one sequence from its matches."""
     n = sd.n_frames
     arrays = {
         "sequence": np.array([sd.seq_id] * n),
@@ -386,7 +391,7 @@ def match_sequence(sd: SequenceDistances, protocol: Protocol, matcher: Any,
     }
     if sd.rotation_argmin is not None:
         arrays["rotation_argmin"] = _matched_rotation(sd, matches.pred_ref)
-    return arrays, matching_s
+    return arrays
 
 
 def _matched_rotation(sd: SequenceDistances, pred_ref: np.ndarray) -> np.ndarray:

@@ -113,14 +113,18 @@ def score(features: str | Path, poses: str | Path, protocol: Protocol, matcher: 
           matcher_conf: dict[str, Any] | None = None, out_dir: str | Path | None = None,
           calib: str | Path | None = None, name: str | None = None, sequence: str | None = None,
           distance: str = DEFAULT_DISTANCE, simulated: bool = False, command: str | None = None,
-          streaming: str = "auto", executor: Any = None) -> Result:
+          streaming: str = "auto", executor: Any = None, prefilter: int | None = None,
+          band: int | None = None) -> Result:
     """Score features under a protocol and matcher; save and return the Result (default folder
     `results/file-<poses>/external:<name>__...`). Every input is checked before anything is written.
 
     `streaming`: "on" matches blocks of query rows without the full distance matrix
     (`lcdbench.matchers.streaming`), "off" on the full matrix, "auto" streams above
-    `defaults.STREAMING_FRAMES` frames; `executor` (e.g. a DaskExecutor) runs the blocks."""
-    from .pipeline import RunConfig, SequenceDistances, _metrics, default_run_dir, fingerprint, match_sequence
+    `defaults.STREAMING_FRAMES` frames; `executor` (e.g. a DaskExecutor) runs the blocks.
+    `prefilter` = k: SeqSLAM searches trajectories only within `band` frames (default its ds)
+    of each query's k nearest references (`lcdbench.matchers.prefilter`, approximate)."""
+    from .pipeline import (RunConfig, SequenceDistances, _metrics, default_run_dir, fingerprint, match_sequence,
+                           query_arrays)
 
     features, poses = Path(features), Path(poses)
     ref, query = load_features(features)
@@ -135,9 +139,13 @@ def score(features: str | Path, poses: str | Path, protocol: Protocol, matcher: 
         raise ConfigError(f"streaming must be one of {', '.join(STREAMING)}, got {streaming!r}")
     if executor is not None and streaming == "off":
         raise ConfigError("an executor runs blocks of the streaming path: it needs streaming on or auto")
+    if prefilter is not None and (executor is not None or streaming == "off"):
+        raise ConfigError("the candidate prefilter runs on this machine without the full matrix: it takes neither "
+                          "an executor nor streaming off")
     descriptor = _distance_plugin(distance)
     m = registry.create("matcher", matcher, matcher_conf or {})
-    stream = streaming == "on" or (streaming == "auto" and n > defaults.STREAMING_FRAMES) or executor is not None
+    stream = (streaming == "on" or (streaming == "auto" and n > defaults.STREAMING_FRAMES) or executor is not None
+              or prefilter is not None)
     seq_id = sequence or poses.stem
     label = f"external:{name or features.stem}"
 
@@ -159,7 +167,16 @@ def score(features: str | Path, poses: str | Path, protocol: Protocol, matcher: 
                            allowed=allowed, geometry=geometry, scan_s=np.nan, sets_in_pass=0,
                            mapping_s=np.nan, describe_s=np.nan, n_described=0, distance_s=distance_s,
                            maps_from_cache=False, stream=source)
-    arrays, matching_s = match_sequence(sd, protocol, m, executor)
+    if prefilter is not None:
+        from .matchers.prefilter import prefilter_match
+
+        t1 = time.perf_counter()
+        matches = prefilter_match(m, descriptor, query if query is not None else ref, ref,
+                                  protocol.exclusion_frames if protocol.mode == "revisit" else None, geometry,
+                                  prefilter, band)
+        arrays, matching_s = query_arrays(sd, protocol, matches), time.perf_counter() - t1
+    else:
+        arrays, matching_s = match_sequence(sd, protocol, m, executor)
     metrics = _metrics(f"sequence {seq_id}", protocol, arrays)
 
     config = RunConfig(descriptor=label, protocol=protocol, dataset=f"file:{poses}", sequences=(seq_id,),
@@ -168,11 +185,12 @@ def score(features: str | Path, poses: str | Path, protocol: Protocol, matcher: 
 
     external = {"features": str(features), "poses": str(poses), "calib": None if calib is None else str(calib),
                 "distance": distance, "shape": list(ref.shape), "query_features": query is not None,
-                "streaming": stream, "executor": getattr(executor, "name", None) if stream else None}
+                "streaming": stream, "executor": getattr(executor, "name", None) if stream else None,
+                "prefilter": None if prefilter is None else {"k": prefilter, "band": band}}
     fields = {
         "config": config.to_dict(),
         "descriptor": _file_hash(features) + ":" + descriptor.param_hash(),
-        "matcher": m.param_hash(),
+        "matcher": m.param_hash() + ("" if prefilter is None else f":prefilter-k{prefilter}-band{band}"),
         "sequence_identities": {seq_id: "file-" + _file_hash(poses, calib)},
         "lcdbench_version": __version__,
     }

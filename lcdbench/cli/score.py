@@ -31,6 +31,11 @@ from ._common import parse_settings
 @click.option("--streaming", type=click.Choice(["auto", "on", "off"]), default="auto", show_default=True,
               help="Match blocks of query rows without the full distance matrix (memory O(block x n)): "
                    f"auto = above {defaults.STREAMING_FRAMES} frames.")
+@click.option("--prefilter", type=click.IntRange(min=1), default=None, metavar="K",
+              help="SeqSLAM searches trajectories only near each query's K nearest references (faiss; approximate, "
+                   "for 10^5+ frames; needs the faiss extra).")
+@click.option("--band", type=click.IntRange(min=0), default=None, metavar="FRAMES",
+              help="With --prefilter: anchors within FRAMES of a top-K reference (default: SeqSLAM's ds).")
 @click.option("--executor", type=click.Choice(["local", "dask"]), default=None,
               help="Where the streaming path's query blocks run: local threads, or a dask.distributed cluster "
                    "(needs the dask extra). Default: local, or dask when --scheduler is given.")
@@ -41,7 +46,8 @@ from ._common import parse_settings
               help=f"Run folder (default: {defaults.RESULTS_DIR}/file-<poses>/external-<name>__<protocol>__<matcher>__...).")
 def command(features: str, poses: str, protocol: str, matcher: str, msets: tuple[str, ...], calib: str | None,
             name: str | None, sequence: str | None, distance: str, seed: int | None, simulated: bool,
-            streaming: str, executor: str | None, scheduler: str | None, jobs: int, out: str | None) -> None:
+            streaming: str, prefilter: int | None, band: int | None, executor: str | None, scheduler: str | None,
+            jobs: int, out: str | None) -> None:
     """Score FEATURES computed anywhere against POSES under a protocol and matcher.
 
     Writes result.json and arrays.npz as `lcdbench run` does (descriptor external:<name>), so
@@ -66,7 +72,7 @@ def command(features: str, poses: str, protocol: str, matcher: str, msets: tuple
     run = functools.partial(score, features, poses, proto, matcher=matcher,
                             matcher_conf=parse_settings(msets, "--matcher-set"), out_dir=out, calib=calib, name=name,
                             sequence=sequence, distance=distance, simulated=simulated, command=INVOCATION,
-                            streaming=streaming)
+                            streaming=streaming, prefilter=prefilter, band=band)
     if executor == "dask":
         from ..executors_dask import DaskExecutor
 

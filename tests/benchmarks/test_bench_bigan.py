@@ -88,3 +88,24 @@ def test_bench_train_step(benchmark, tmp_path, kind):
         assert np.isfinite(out["d_loss"])
     finally:
         torch.set_num_threads(old)
+
+
+@pytest.fixture(scope="module")
+def paper_width_mix(tmp_path_factory):
+    """Mix at the authors' channel counts (width 4: 2D 64-128-256-512), freshly initialised and
+    exported like trained weights (inference cost does not depend on the values)."""
+    root = tmp_path_factory.mktemp("bench_bigan_paper_width")
+    tr = Trainer(TrainConfig("mix", epochs=0, batch_size=2, width=4.0), _data(4), root / "mix")
+    path, _ = export_weights(tr, root / "w", {})
+    return path
+
+
+def test_bench_inference_mix_paper_width(benchmark, paper_width_mix, maps, threads):
+    """Issue 16's last row: mix inference <= 5 ms/frame batched on 2 cores also at paper width."""
+    desc = Mix({"weights": str(paper_width_mix)})
+    desc.describe(maps.select(slice(0, 2)))
+    feats = benchmark(desc.describe, maps)
+    assert feats.shape == (BATCH, 1024)
+    if benchmark.stats is not None:
+        benchmark.extra_info["ms_per_frame"] = benchmark.stats.stats.mean * 1000 / BATCH
+        benchmark.extra_info["width"] = 4.0

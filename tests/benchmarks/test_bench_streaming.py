@@ -5,8 +5,11 @@ from os.wait4), in revisit mode with the default seqslam matcher.
 Features: tests/synthetic_route.py, a random-walk route with planted revisits, d = 256
 (synthetic features, not a descriptor's). Sizes 10^4 (default) and 5 x 10^4, 10^5 (marked
 slow: minutes on the shared 2-core machine). Targets on this machine: 10^5 frames exact within
-8 GiB peak RSS. `dask` runs the same score on a LocalCluster of 2 workers (`--executor dask
--j 2`); its peak RSS is the client's (the workers' own memory is not included).
+8 GiB peak RSS; prefiltered (`--prefilter 20`, lcdbench.matchers.prefilter) 10^5 frames within
+2 GiB and 10 minutes. `dask` runs the same score on a LocalCluster of 2 workers (`--executor dask
+-j 2`); its peak RSS is the client's (the workers' own memory is not included). The growth
+exponents of time and memory (README "Long sequences") come from the three sizes.
+`test_prefilter_accuracy_vs_exact` scores the same features both ways and records both metrics.
 
 Run: LCDBENCH_PROGRESS=0 python -m pytest tests/benchmarks/test_bench_streaming.py [-m slow]
 """
@@ -56,6 +59,10 @@ def _score(feats: Path, poses: Path, out: Path, extra: list[str]) -> tuple[dict,
     return json.loads((out / "result.json").read_text()), usage.ru_maxrss * 1024
 
 
+SIZES = [10_000, pytest.param(50_000, marks=pytest.mark.slow), pytest.param(100_000, marks=pytest.mark.slow)]
+PREFILTER_K = 20
+
+
 def _record(benchmark, n: int, result: dict, peak: int) -> None:
     benchmark.extra_info.update({
         "frames": n, "dim": DIM, "peak_rss_mib": round(peak / 2**20, 1),
@@ -65,8 +72,7 @@ def _record(benchmark, n: int, result: dict, peak: int) -> None:
     })
 
 
-@pytest.mark.parametrize("n", [10_000, pytest.param(50_000, marks=pytest.mark.slow),
-                               pytest.param(100_000, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("n", SIZES)
 def test_score_streaming(benchmark, files, tmp_path: Path, n: int) -> None:
     feats, poses = files(n)
     got: dict = {}
@@ -79,9 +85,49 @@ def test_score_streaming(benchmark, files, tmp_path: Path, n: int) -> None:
     assert got["result"]["metrics"]["n_queries"] > 0
 
 
-def test_score_streaming_dask_localcluster(benchmark, files, tmp_path: Path) -> None:
-    pytest.importorskip("distributed")
+@pytest.mark.parametrize("n", SIZES)
+def test_score_prefiltered(benchmark, files, tmp_path: Path, n: int) -> None:
+    pytest.importorskip("faiss")
+    feats, poses = files(n)
+    got: dict = {}
+
+    def once() -> None:
+        got["result"], got["peak"] = _score(feats, poses, tmp_path / "out", ["--prefilter", str(PREFILTER_K)])
+
+    benchmark.pedantic(once, rounds=1, iterations=1)
+    _record(benchmark, n, got["result"], got["peak"])
+    benchmark.extra_info["prefilter_k"] = PREFILTER_K
+    assert got["result"]["external"]["prefilter"]["k"] == PREFILTER_K
+
+
+def test_prefilter_accuracy_vs_exact(benchmark, files, tmp_path: Path) -> None:
+    """Both paths on the same 10^4 frames: the metrics of each, and how many matches agree."""
+    pytest.importorskip("faiss")
     n = 10_000
+    feats, poses = files(n)
+    got: dict = {}
+
+    def once() -> None:
+        got["pf"], got["peak"] = _score(feats, poses, tmp_path / "pf", ["--prefilter", str(PREFILTER_K)])
+
+    benchmark.pedantic(once, rounds=1, iterations=1)
+    exact, _ = _score(feats, poses, tmp_path / "exact", [])
+    with np.load(tmp_path / "pf" / "arrays.npz", allow_pickle=False) as a, \
+            np.load(tmp_path / "exact" / "arrays.npz", allow_pickle=False) as b:
+        agree = float((a["pred_ref"] == b["pred_ref"])[b["has_true_match"]].mean())
+    keys = ("roc_auc", "max_f1", "average_precision")
+    benchmark.extra_info.update({
+        "frames": n, "prefilter_k": PREFILTER_K, "same_match_on_revisits": round(agree, 4),
+        **{f"exact_{k}": exact["metrics"][k] for k in keys}, **{f"prefilter_{k}": got["pf"]["metrics"][k] for k in keys},
+        "exact_recall_at_100p_strict": exact["metrics"]["recall_at_100p"]["strict"],
+        "prefilter_recall_at_100p_strict": got["pf"]["metrics"]["recall_at_100p"]["strict"],
+    })
+    assert abs(exact["metrics"]["max_f1"] - got["pf"]["metrics"]["max_f1"]) < 0.1
+
+
+@pytest.mark.parametrize("n", SIZES)
+def test_score_streaming_dask_localcluster(benchmark, files, tmp_path: Path, n: int) -> None:
+    pytest.importorskip("distributed")
     feats, poses = files(n)
     got: dict = {}
 

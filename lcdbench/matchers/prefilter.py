@@ -1,0 +1,233 @@
+"""Candidate prefilter for very long sequences: SeqSLAM's trajectory search only in bands around
+each query's top-k references by feature distance. Approximate, unlike the streaming path.
+
+1. Top-k: for every query, the k references nearest in feature space (squared Euclidean, exact
+   k-NN with a faiss flat index, `faiss-cpu`). In revisit mode only the query's candidates
+   count (references before it, outside the exclusion window): queries are taken in blocks, the
+   index grows with the references that became candidates of the whole block, and the few that
+   are candidates of only part of it are compared directly, so the k are exact there too.
+2. Anchors: the references within `band` frames of a top-k reference (candidates only).
+3. For each anchor, the trajectory cost of SeqSLAM (`contrast_window` 0, the default: the
+   costs are raw distances) over the same velocities and window as the full path; distances
+   are computed for the columns the block's trajectories reach, nothing else. The best anchor,
+   its cost and the second best (outside Rwindow) among the anchors evaluated give the score
+   by SeqSLAM's own step 3 (`SeqSLAM._scores`).
+
+What differs from the exact path (`lcdbench.matchers.streaming`): a trajectory whose anchor is
+no band's is never scored; the second best is the best of the evaluated anchors outside the
+exclusion (a lower bound of the true second cost is not known, so ratios can be higher); the
+value of references beyond the sequence ends (SeqSLAM pads with the row mean) is the mean of
+the row's distances computed for the block; the distance of the prefilter is squared
+Euclidean whatever the descriptor's (it only chooses candidates; costs use the descriptor's).
+Its effect on accuracy is measured against the exact path (tests/benchmarks/test_bench_prefilter.py,
+README "Long sequences").
+
+Memory: O(n k) for the candidates plus O(block x columns reached) per thread; time
+O(n^2 d) for the flat k-NN (BLAS) plus O(n k band velocities ds) for the trajectories.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import numpy as np
+
+from ..errors import ConfigError, LcdError
+from ..matcher import MatchGeometry, Matcher, Matches
+from ..threads import kernel_threads, one_blas_thread
+from .seqslam import SeqSLAM
+
+log = logging.getLogger(__name__)
+
+#: Queries whose top-k are searched at once.
+SEARCH_BLOCK = 1024
+#: Queries whose trajectories are scored at once.
+SCORE_BLOCK = 64
+
+
+def _faiss() -> Any:
+    try:
+        import faiss
+    except ImportError as e:  # pragma: no cover - the extra is installed in CI
+        raise ConfigError("the candidate prefilter needs faiss: pip install 'lcdbench[faiss]' (faiss-cpu)") from e
+    return faiss
+
+
+def topk_references(query: np.ndarray, ref: np.ndarray, k: int, exclusion: int | None = None) -> np.ndarray:
+    """Indices (n_query, k) of each query's k nearest references (squared Euclidean, nearest
+    first, -1 where it has fewer than k candidates). `exclusion` set: revisit mode, reference r
+    is a candidate of query q when r < q - exclusion."""
+    if k < 1:
+        raise ConfigError(f"prefilter k must be >= 1, got {k}")
+    faiss = _faiss()
+    q = np.ascontiguousarray(query, np.float32)
+    r = np.ascontiguousarray(ref, np.float32)
+    nq, nr = len(q), len(r)
+    out = np.full((nq, k), -1, np.int64)
+    index = faiss.IndexFlatL2(r.shape[1])
+    if exclusion is None:
+        index.add(r)
+        for a in range(0, nq, SEARCH_BLOCK):
+            _, idx = index.search(q[a : a + SEARCH_BLOCK], min(k, nr))
+            out[a : a + SEARCH_BLOCK, : idx.shape[1]] = idx
+        return out
+    added = 0
+    for a in range(0, nq, SEARCH_BLOCK):
+        b = min(nq, a + SEARCH_BLOCK)
+        common = int(np.clip(a - exclusion, 0, nr))  # candidates of every query of the block
+        if common > added:
+            index.add(r[added:common])
+            added = common
+        if added:
+            dist, idx = index.search(q[a:b], min(k, added))
+        else:
+            dist, idx = np.zeros((b - a, 0), np.float32), np.zeros((b - a, 0), np.int64)
+        top = int(np.clip(b - 1 - exclusion, 0, nr))  # candidates of some query of the block
+        if top > added:
+            extra = np.arange(added, top)
+            d = ((q[a:b, None, :] - r[None, extra, :]) ** 2).sum(-1) if len(extra) <= 256 else _sq(q[a:b], r[extra])
+            d[extra[None, :] >= (np.arange(a, b) - exclusion)[:, None]] = np.inf
+            dist = np.concatenate([dist, d.astype(np.float32)], axis=1)
+            idx = np.concatenate([idx, np.broadcast_to(extra, d.shape)], axis=1)
+            order = np.argsort(dist, axis=1, kind="stable")[:, :k]
+            dist = np.take_along_axis(dist, order, 1)
+            idx = np.where(np.isfinite(dist), np.take_along_axis(idx, order, 1), -1)
+        out[a:b, : idx.shape[1]] = idx[:, :k]
+    return out
+
+
+def _sq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    a64, b64 = a.astype(np.float64), b.astype(np.float64)
+    return np.maximum((a64 * a64).sum(1)[:, None] + (b64 * b64).sum(1)[None, :] - 2.0 * a64 @ b64.T, 0.0)
+
+
+class _Scorer:
+    """SeqSLAM trajectory costs of anchors given by candidates, block by block of queries."""
+
+    def __init__(self, m: SeqSLAM, descriptor: Any, query: np.ndarray, ref: np.ndarray, exclusion: int | None,
+                 cand: np.ndarray, band: int, present: np.ndarray) -> None:
+        self.m, self.descriptor, self.query, self.ref = m, descriptor, query, ref
+        self.exclusion, self.cand, self.band, self.present = exclusion, cand, band, present
+        self.nq, self.nr = len(query), len(ref)
+        self.lo_reach, self.hi_reach = int(m.rel.min()), int(m.rel.max())
+
+    def anchors(self, q: int) -> np.ndarray:
+        """The query's anchors: candidate references within `band` of one of its top-k."""
+        c = self.cand[q]
+        c = c[c >= 0]
+        if not len(c):
+            return np.zeros(0, np.int64)
+        a = np.unique((c[:, None] + np.arange(-self.band, self.band + 1)[None, :]).ravel())
+        a = a[(a >= 0) & (a < self.nr)]
+        if self.exclusion is not None:
+            a = a[a < q - self.exclusion]
+        return a
+
+    def block(self, q0: int, q1: int, half: int, spatial: dict[str, Any]) -> tuple[np.ndarray, ...]:
+        """best, best_val, second of queries q0..q1 - 1 and the minimum candidate distance seen."""
+        m, c, ds = self.m, self.m.centre, self.m.ds
+        n = q1 - q0
+        best, best_val, second = np.full(n, -1, np.int64), np.full(n, np.inf), np.full(n, np.inf)
+        anchors = [self.anchors(q) for q in range(q0, q1)]
+        if not any(len(a) for a in anchors):
+            return best, best_val, second, np.inf
+        cols = np.unique(np.concatenate([a for a in anchors if len(a)])[:, None]
+                         + np.arange(self.lo_reach, self.hi_reach + 1)[None, :])
+        cols = cols[(cols >= 0) & (cols < self.nr)]
+        r_lo, r_hi = max(q0 - c, 0), min(q1 - c + ds, self.nq)  # window frames of the block
+        d = self.descriptor.distance(self.query[r_lo:r_hi], self.ref[cols]).astype(np.float64)
+        frames = np.arange(r_lo, r_hi)
+        if self.exclusion is not None:
+            ok = cols[None, :] < (frames - self.exclusion)[:, None]
+        else:
+            ok = np.ones(d.shape, bool)
+        with np.errstate(invalid="ignore"):
+            neutral = np.where(ok, d, 0.0).sum(1) / np.maximum(ok.sum(1), 1)
+        gmin = float(d[ok & self.present[frames][:, None]].min()) if (ok & self.present[frames][:, None]).any() else np.inf
+        # one padded table: column 0 = the row's neutral value (references beyond the ends),
+        # then the computed columns; masked entries +inf; absent frames 0
+        table = np.concatenate([neutral[:, None], np.where(ok, d, np.inf)], axis=1)
+        table[~self.present[frames]] = 0.0
+        rel = m.rel  # (velocities, ds + 1)
+        k = np.arange(ds + 1)
+        for i, q in enumerate(range(q0, q1)):
+            a = anchors[i]
+            if not len(a) or not self.present[q]:
+                continue
+            wf = q - c + k  # window frames
+            inside = (wf >= 0) & (wf < self.nq)
+            refs = a[:, None, None] + rel[None, :, :]  # (anchors, velocities, ds + 1)
+            pos = np.searchsorted(cols, refs) + 1
+            outside = (refs < 0) | (refs >= self.nr)
+            pos[outside] = 0
+            rows = np.where(inside, wf - r_lo, 0)
+            vals = table[rows[None, None, :], pos]
+            vals[..., ~inside] = 0.0
+            cost = vals.sum(-1).min(-1)
+            j = int(np.argmin(cost))
+            if not np.isfinite(cost[j]):
+                continue
+            best[i], best_val[i] = a[j], cost[j]
+            if spatial:
+                xy = spatial["ref_xy"]
+                far = np.square(xy[a] - xy[a[j]]).sum(1) > spatial["radius_m"] ** 2
+            else:
+                far = np.abs(a - a[j]) > half
+            if far.any():
+                second[i] = cost[far].min()
+        return best, best_val, second, gmin
+
+
+def prefilter_match(matcher: Matcher, descriptor: Any, query: np.ndarray, ref: np.ndarray,
+                    exclusion: int | None, geometry: MatchGeometry | None, k: int, band: int | None = None) -> Matches:
+    """SeqSLAM matches with the trajectory search bounded to bands around each query's top-k
+    references (module docstring). `band` defaults to the resolved sequence length ds."""
+    if not isinstance(matcher, SeqSLAM):
+        raise ConfigError(f"the candidate prefilter bounds SeqSLAM's trajectory search; matcher {matcher.name!r} "
+                          "has none (nearest is already linear in memory on the streaming path)")
+    if query.ndim != 2 or ref.ndim != 2 or query.shape[1] != ref.shape[1]:
+        raise LcdError(f"feature shapes do not match: {query.shape} vs {ref.shape}")
+    nq, nr = len(query), len(ref)
+    if nq == 0 or nr == 0:
+        return Matches(np.full(nq, -1, np.int64), np.full(nq, -np.inf))
+    matcher._prepare(geometry)
+    if matcher.contrast_window > 0:
+        raise ConfigError("the candidate prefilter needs seqslam's contrast_window 0 (the default): contrast "
+                          "enhancement reads whole rows of the distance matrix")
+    band = matcher.ds if band is None else int(band)
+    if band < 0:
+        raise ConfigError(f"prefilter band must be >= 0 frames, got {band}")
+    if exclusion is None:
+        present = np.ones(nq, bool)
+    else:
+        present = np.arange(nq) > exclusion  # has a reference before it outside the window
+    with one_blas_thread():
+        cand = topk_references(query, ref, k, exclusion)
+    half = matcher.rwindow // 2
+    spatial = matcher._spatial()
+    scorer = _Scorer(matcher, descriptor, query, ref, exclusion, cand, band, present)
+    blocks = [(a, min(nq, a + SCORE_BLOCK)) for a in range(0, nq, SCORE_BLOCK)]
+
+    def run(b: tuple[int, int]) -> tuple[np.ndarray, ...]:
+        with one_blas_thread():
+            return scorer.block(b[0], b[1], half, spatial)
+
+    threads = kernel_threads(os.cpu_count() or 1)
+    if threads > 1 and len(blocks) > 1:
+        with ThreadPoolExecutor(threads) as pool:
+            parts = list(pool.map(run, blocks))
+    else:
+        parts = [run(b) for b in blocks]
+    best = np.concatenate([p[0] for p in parts])
+    best_val = np.concatenate([p[1] for p in parts])
+    second = np.concatenate([p[2] for p in parts])
+    gmin = min(p[3] for p in parts)
+    if not np.isfinite(gmin):
+        return Matches(np.full(nq, -1, np.int64), np.full(nq, -np.inf))
+    log.info("prefilter: k %d, band %d frames: %d of %d queries have a finite trajectory", k, band,
+             int(np.isfinite(best_val).sum()), int(present.sum()))
+    got = matcher._scores(present, np.maximum(best, 0), best_val, second, gmin, {}, half, spatial)
+    return Matches(got.pred_ref.astype(np.int64), got.score.astype(np.float64))
