@@ -48,6 +48,9 @@ class Sequence(ABC):
     def identity(self) -> str:
         """A string that changes whenever the scans or poses change (used in cache keys)."""
 
+    #: Whether `points` may be called from several threads at once (iter_points reads ahead).
+    concurrent_points: bool = False
+
     def __len__(self) -> int:
         return int(self.poses.shape[0])
 
@@ -144,6 +147,10 @@ class HeadSequence(Sequence):
     def identity(self) -> str:
         return f"{self.base.identity()}[:{self.n}]"
 
+    @property
+    def concurrent_points(self) -> bool:  # type: ignore[override]
+        return self.base.concurrent_points
+
 
 class DropCounter:
     """Bookkeeping of the non-finite points a reader drops: `dropped_points` in all,
@@ -203,6 +210,42 @@ class TimedSequence(Sequence):
 
     def identity(self) -> str:
         return self.base.identity()
+
+    @property
+    def concurrent_points(self) -> bool:  # type: ignore[override]
+        return self.base.concurrent_points
+
+
+def iter_points(seq: Sequence, frames: range, threads: int = 1, ahead: int = 4) -> Iterator[np.ndarray]:
+    """The scans of `frames`, in order. With threads > 1 and a sequence whose `points` may run
+    concurrently (`concurrent_points`, e.g. the simulator: per-frame seeded, so the bytes do not
+    depend on the order), up to `ahead` frames are read ahead on a thread pool; the first frame
+    is read here (it may build lazy state). A TimedSequence is charged the time this iterator
+    waits for its scans, not the sum over threads."""
+    import time
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    timed = seq if isinstance(seq, TimedSequence) else None
+    base = timed.base if timed is not None else seq
+    if threads <= 1 or len(frames) < 3 or not seq.concurrent_points:
+        for i in frames:
+            yield seq.points(i)
+        return
+    yield seq.points(frames[0])
+    with ThreadPoolExecutor(threads) as pool:
+        pending = deque(pool.submit(base.points, i) for i in frames[1 : 1 + ahead])
+        nxt = 1 + ahead
+        while pending:
+            job = pending.popleft()
+            if nxt < len(frames):
+                pending.append(pool.submit(base.points, frames[nxt]))
+                nxt += 1
+            t0 = time.perf_counter()
+            pts = job.result()
+            if timed is not None:
+                timed.read_s += time.perf_counter() - t0
+            yield pts
 
 
 def hash_arrays(*arrays: np.ndarray) -> str:

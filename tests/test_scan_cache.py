@@ -106,3 +106,23 @@ def test_unwritable_cache_costs_only_the_cache(calls: list[int], monkeypatch: py
         a, b = seq.points(1), seq.points(2)
     assert len(calls) == 2 and len(a) and len(b)
     assert len([r for r in caplog.records if r.levelno == logging.WARNING]) == 1  # once, not per frame
+
+
+def test_scans_read_ahead_on_threads_are_the_sequential_ones(monkeypatch) -> None:
+    """iter_points with threads gives the same scans, in order, as reading them one by one, and
+    charges a TimedSequence no more than the wall time it waited."""
+    import time
+
+    from lcdbench.datasets.sim import SimDataset
+    from lcdbench.frames import HeadSequence, TimedSequence, iter_points
+
+    monkeypatch.setenv("LCDBENCH_SCAN_CACHE", "0")
+    seq = HeadSequence(SimDataset().open("09"), 9)
+    assert seq.concurrent_points
+    one = [seq.points(i) for i in range(9)]
+    timed = TimedSequence(seq)
+    t0 = time.perf_counter()
+    many = list(iter_points(timed, range(9), threads=2, ahead=3))
+    wall = time.perf_counter() - t0
+    assert len(many) == 9 and all(np.array_equal(a, b) for a, b in zip(one, many))
+    assert 0 < timed.read_s <= wall

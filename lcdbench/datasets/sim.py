@@ -50,6 +50,9 @@ class SimSequence(Sequence):
     """A simulated sequence: poses known up front, scans ray-cast on demand (deterministic:
     the noise of frame i is seeded by (sequence, i), so random access gives the same bytes)."""
 
+    #: Frames are seeded by (sequence, frame) and the ray caster is thread safe.
+    concurrent_points = True
+
     def __init__(self, seq_id: str, scenario: Scenario, sensor: C.SensorConfig = C.SENSOR) -> None:
         self.id = seq_id
         self.scenario = scenario

@@ -15,6 +15,7 @@ import dataclasses
 import json
 import logging
 import math
+import os
 import time
 from collections.abc import Collection
 from dataclasses import dataclass
@@ -26,10 +27,11 @@ import numpy as np
 
 from .. import defaults
 from ..errors import ConfigError
-from ..frames import Sequence, TimedSequence, dropped_points
+from ..frames import Sequence, TimedSequence, dropped_points, iter_points
 from ..maps import INPUTS, MAP_INPUTS, MapBatch, MapSpec
 from ..progress import progress
 from ..storage import atomic_write_json
+from ..threads import kernel_threads
 from .cache import ViewMaps, entry_key, entry_meta, load_entry, maps_dir, save_entry
 from .extract import cut_views, scan_to_view
 from .localmap import LocalMapper, resolve_conf
@@ -230,8 +232,9 @@ def scan_batch(sequence: Sequence, frames: range, viewpoints: dict[str, np.ndarr
     vps = {name: np.asarray(v, np.float64) for name, v in viewpoints.items()}
     parts: dict[str, list[np.ndarray]] = {name: [] for name in vps}
     cost = 0.0
+    scans = iter_points(sequence, frames, kernel_threads(os.cpu_count() or 1))
     for i in frames:
-        raw = sequence.points(i)
+        raw = next(scans)
         t0 = time.perf_counter()
         for name, v in vps.items():
             parts[name].append(scan_to_view(raw, poses[i], v[i], poses[i, 2, 3]))
@@ -307,8 +310,9 @@ def build_view_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spec:
         heads = np.stack([viewpoints[name][:, 2] for name in names], axis=1) if n else np.zeros((0, len(names)))
         plan.append((names, keep, viewpoints[names[0]][:, :2], heads))
     cut_s = 0.0
+    scans = iter_points(sequence, range(n), kernel_threads(os.cpu_count() or 1))
     for i in progress(range(n), desc=f"local maps {sequence.id}", total=n, unit="frame"):
-        mapper.insert(sequence.points(i), poses[i])
+        mapper.insert(next(scans), poses[i])
         keys = mapper.occupied_keys()
         t0 = time.perf_counter()
         for names, keep, xy, heads in plan:
