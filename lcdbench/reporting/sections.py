@@ -182,8 +182,9 @@ def ceiling_section(agg, protocols: dict[str, Protocol], ours: str,
             "confidence (minus the pick's true error; `lcdbench.matchers.oracle`, recomputed from each run's "
             "saved viewpoints). Under translation noise that reference is often farther than d_thresh from the "
             "query's true position, so even the oracle is counted wrong: its fraction of correct picks, which is "
-            "its strict recall at 100% precision, is the most a single-frame matcher can reach under the "
-            "protocol. " + cap, "",
+            "its strict recall at 100% precision, is the most a single-frame matcher of the view can reach under "
+            "the protocol (a descriptor that recognises the query's own scan rather than the place of the view, "
+            "as a raw-scan descriptor exactly invariant to rigid motion does, is not bound by it). " + cap, "",
             f"{ours}, mean ± std over the noise seeds:", "",
             md_table(["protocol", "mode", "T (m)", "R (rad)", "d_thresh (m)", "cap: oracle correct, %",
                       "oracle distances through seqslam: correct, %", "best row: strict recall at 100% precision, %",
