@@ -88,7 +88,7 @@ def topk_references(query: np.ndarray, ref: np.ndarray, k: int, exclusion: int |
         top = int(np.clip(b - 1 - exclusion, 0, nr))  # candidates of some query of the block
         if top > added:
             extra = np.arange(added, top)
-            d = ((q[a:b, None, :] - r[None, extra, :]) ** 2).sum(-1) if len(extra) <= 256 else _sq(q[a:b], r[extra])
+            d = _sq(q[a:b], r[extra])
             d[extra[None, :] >= (np.arange(a, b) - exclusion)[:, None]] = np.inf
             dist = np.concatenate([dist, d.astype(np.float32)], axis=1)
             idx = np.concatenate([idx, np.broadcast_to(extra, d.shape)], axis=1)
@@ -146,7 +146,8 @@ class _Scorer:
             ok = np.ones(d.shape, bool)
         with np.errstate(invalid="ignore"):
             neutral = np.where(ok, d, 0.0).sum(1) / np.maximum(ok.sum(1), 1)
-        gmin = float(d[ok & self.present[frames][:, None]].min()) if (ok & self.present[frames][:, None]).any() else np.inf
+        live = ok & self.present[frames][:, None]
+        gmin = float(d[live].min()) if live.any() else np.inf
         # one padded table: column 0 = the row's neutral value (references beyond the ends),
         # then the computed columns; masked entries +inf; absent frames 0
         table = np.concatenate([neutral[:, None], np.where(ok, d, np.inf)], axis=1)

@@ -72,32 +72,31 @@ def _record(benchmark, n: int, result: dict, peak: int) -> None:
     })
 
 
-@pytest.mark.parametrize("n", SIZES)
-def test_score_streaming(benchmark, files, tmp_path: Path, n: int) -> None:
+def _bench_score(benchmark, files, out: Path, n: int, extra: list[str]) -> dict:
+    """One timed `lcdbench score` run of n frames (one round), recorded in extra_info; its result.json."""
     feats, poses = files(n)
     got: dict = {}
 
     def once() -> None:
-        got["result"], got["peak"] = _score(feats, poses, tmp_path / "out", [])
+        got["result"], got["peak"] = _score(feats, poses, out, extra)
 
     benchmark.pedantic(once, rounds=1, iterations=1)
     _record(benchmark, n, got["result"], got["peak"])
-    assert got["result"]["metrics"]["n_queries"] > 0
+    return got["result"]
+
+
+@pytest.mark.parametrize("n", SIZES)
+def test_score_streaming(benchmark, files, tmp_path: Path, n: int) -> None:
+    result = _bench_score(benchmark, files, tmp_path / "out", n, [])
+    assert result["metrics"]["n_queries"] > 0
 
 
 @pytest.mark.parametrize("n", SIZES)
 def test_score_prefiltered(benchmark, files, tmp_path: Path, n: int) -> None:
     pytest.importorskip("faiss")
-    feats, poses = files(n)
-    got: dict = {}
-
-    def once() -> None:
-        got["result"], got["peak"] = _score(feats, poses, tmp_path / "out", ["--prefilter", str(PREFILTER_K)])
-
-    benchmark.pedantic(once, rounds=1, iterations=1)
-    _record(benchmark, n, got["result"], got["peak"])
+    result = _bench_score(benchmark, files, tmp_path / "out", n, ["--prefilter", str(PREFILTER_K)])
     benchmark.extra_info["prefilter_k"] = PREFILTER_K
-    assert got["result"]["external"]["prefilter"]["k"] == PREFILTER_K
+    assert result["external"]["prefilter"]["k"] == PREFILTER_K
 
 
 def test_prefilter_accuracy_vs_exact(benchmark, files, tmp_path: Path) -> None:
@@ -128,12 +127,5 @@ def test_prefilter_accuracy_vs_exact(benchmark, files, tmp_path: Path) -> None:
 @pytest.mark.parametrize("n", SIZES)
 def test_score_streaming_dask_localcluster(benchmark, files, tmp_path: Path, n: int) -> None:
     pytest.importorskip("distributed")
-    feats, poses = files(n)
-    got: dict = {}
-
-    def once() -> None:
-        got["result"], got["peak"] = _score(feats, poses, tmp_path / "out", ["--executor", "dask", "-j", "2"])
-
-    benchmark.pedantic(once, rounds=1, iterations=1)
-    _record(benchmark, n, got["result"], got["peak"])
-    assert got["result"]["external"]["executor"] == "dask"
+    result = _bench_score(benchmark, files, tmp_path / "out", n, ["--executor", "dask", "-j", "2"])
+    assert result["external"]["executor"] == "dask"
