@@ -2,8 +2,8 @@
 
 Each box only meets the rays of a small window of the beam pattern: the azimuth columns between
 its corners and the beams between its lowest and highest elevation as seen from the sensor (with
-a margin for tilt and beam jitter). The slab test runs on those (ray, box) pairs only, all boxes
-at once, and every ray keeps its nearest hit.
+a margin for tilt and beam jitter). The slab test runs on the rays of those windows only (a
+compiled loop, kernels.box_hits), and every ray keeps its nearest hit.
 """
 
 from __future__ import annotations
@@ -22,12 +22,13 @@ def _rotate_into(v: np.ndarray, rot: np.ndarray) -> np.ndarray:
     return np.stack([sum(v[..., i] * rot[i, j] for i in range(v.shape[-1])) for j in range(v.shape[-1])], axis=-1)
 
 
-def ray_window(boxes: np.ndarray, pose: np.ndarray, elevations: np.ndarray, n_azimuth: int
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(ray index, box index) pairs of the rays that may meet each box, and each box's
-    horizontal distance from the sensor (0 inside its footprint). Rays are beam-major
-    (beam * n_azimuth + column); column a looks at azimuth pi - 2 pi (a + 0.5) / n_azimuth; the
-    elevations are monotonic (top to bottom)."""
+def window_bounds(boxes: np.ndarray, pose: np.ndarray, elevations: np.ndarray, n_azimuth: int
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Each box's window of rays that may meet it: first beam b0, beam count, first column a0
+    (rays wrap around the columns), column count; and each box's horizontal distance from the
+    sensor (0 inside its footprint). Rays are beam-major (beam * n_azimuth + column); column a
+    looks at azimuth pi - 2 pi (a + 0.5) / n_azimuth; the elevations are monotonic (top to
+    bottom)."""
     rot, o = pose[:3, :3], pose[:3, 3]
     corners = _rotate_into(box_corners(boxes) - o, rot)  # sensor frame, (k, 8, 3)
     az = np.arctan2(corners[..., 1], corners[..., 0])
@@ -55,16 +56,7 @@ def ray_window(boxes: np.ndarray, pose: np.ndarray, elevations: np.ndarray, n_az
     a0 = np.where(full, 0, a0)
     ncol = np.where(full, n_azimuth, np.minimum(a1 - a0 + 1, n_azimuth))
     nbeam = np.maximum(b1 - b0, 0)
-    counts = nbeam * ncol
-    total = int(counts.sum())
-    if total == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64), dmin
-    owner = np.repeat(np.arange(len(boxes)), counts)
-    q = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
-    nc = ncol[owner]
-    beam = b0[owner] + q // nc
-    col = np.mod(a0[owner] + q % nc, n_azimuth)
-    return beam * n_azimuth + col, owner, dmin
+    return b0.astype(np.int64), nbeam.astype(np.int64), a0, np.maximum(ncol, 0).astype(np.int64), dmin
 
 
 def cast_boxes(boxes: np.ndarray, pose: np.ndarray, dirs_world: np.ndarray, elevations: np.ndarray,
@@ -80,39 +72,17 @@ def cast_boxes(boxes: np.ndarray, pose: np.ndarray, dirs_world: np.ndarray, elev
     refl_best = np.zeros(n, f32)
     if not len(boxes):
         return t_best, cos_best, refl_best
-    r, b, dmin = ray_window(boxes, pose, elevations, n_azimuth)
-    if t_limit is not None and len(r):
-        keep = np.flatnonzero(t_limit[r] > dmin[b].astype(f32))
-        r, b = r[keep], b[keep]
-    if not len(r):
-        return t_best, cos_best, refl_best
+    from .kernels import box_hits
+
+    b0, nbeam, a0, ncol, dmin = window_bounds(boxes, pose, elevations, n_azimuth)
     o = pose[:3, 3]
     c, s = np.cos(boxes[:, 2]), np.sin(boxes[:, 2])
     ox, oy = o[0] - boxes[:, 0], o[1] - boxes[:, 1]
     lox, loy = c * ox + s * oy, -s * ox + c * oy
-    # Per box, in its own frame: the slabs' bounds relative to the origin and the turn (one gather).
+    # Per box, in its own frame: the slabs' bounds relative to the origin and the turn.
     par = np.stack([-boxes[:, 3] - lox, boxes[:, 3] - lox, -boxes[:, 4] - loy, boxes[:, 4] - loy,
-                    boxes[:, 5] - o[2], boxes[:, 6] - o[2], c, s], axis=1).astype(f32)[b]
-    d = dirs_world[r]
-    dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
-    ldx = par[:, 6] * dx + par[:, 7] * dy
-    ldy = par[:, 6] * dy - par[:, 7] * dx
-    tiny = f32(1e-12)
-    tmin = np.full(len(r), -np.inf, f32)
-    tmax = np.full(len(r), np.inf, f32)
-    cos = np.zeros(len(r), f32)
-    for k, ld in enumerate((ldx, ldy, dz)):
-        inv = f32(1.0) / np.where(np.abs(ld) < tiny, tiny, ld)
-        ta, tb = par[:, 2 * k] * inv, par[:, 2 * k + 1] * inv
-        t1 = np.minimum(ta, tb)
-        enter = t1 > tmin
-        tmin = np.where(enter, t1, tmin)
-        cos = np.where(enter, np.abs(ld), cos)
-        np.minimum(tmax, np.maximum(ta, tb), out=tmax)
-    hit = np.flatnonzero((tmax >= tmin) & (tmin > 0))
-    r, b, tmin, cos = r[hit], b[hit], tmin[hit], cos[hit]
-    np.minimum.at(t_best, r, tmin)
-    win = tmin == t_best[r]
-    cos_best[r[win]] = cos[win]
-    refl_best[r[win]] = boxes[b[win], 7]
+                    boxes[:, 5] - o[2], boxes[:, 6] - o[2], c, s], axis=1).astype(f32)
+    limit = t_limit if t_limit is not None else t_best
+    box_hits(b0, nbeam, a0, ncol, n_azimuth, dmin, par, boxes[:, 7].astype(f32), dirs_world, limit,
+             t_limit is not None, t_best, cos_best, refl_best)
     return t_best, cos_best, refl_best

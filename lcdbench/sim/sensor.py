@@ -1,7 +1,8 @@
 """The simulated Velodyne HDL-64E: the world as triangles in Open3D's RaycastingScene, the beam
-pattern, and the return model (range noise, dropout, intensity).
+pattern, and the return model (range noise, dropout, intensity). The per-ray work after the casts
+runs in compiled loops (kernels.py) equal bit for bit to the numpy formulation.
 
-open3d is imported when a LidarSim is built, never at module import.
+open3d and numba are imported when a LidarSim is built, never at module import.
 """
 
 from __future__ import annotations
@@ -106,6 +107,9 @@ class LidarSim:
     def __init__(self, world: World, sensor: SensorConfig) -> None:
         import open3d as o3d
 
+        from . import kernels
+
+        self._k = kernels
         self._o3c = o3d.core
         self.world, self.sensor = world, sensor
         self.scene = o3d.t.geometry.RaycastingScene()
@@ -116,8 +120,6 @@ class LidarSim:
         self.n_triangles = len(t)
         self.dirs = beam_directions(sensor)
         self._dx, self._dy, self._dz = (np.ascontiguousarray(self.dirs[:, k]) for k in range(3))
-        self._dirs4 = np.zeros((len(self.dirs), 4), dtype=np.float32)
-        self._dirs4[:, :3] = self.dirs
         # Attributes by primitive id; the last entry serves rays that hit nothing (or the ground).
         self.tri_refl = np.concatenate([attrs["refl"], np.zeros(1, np.float32)])
         self.tri_mat = np.concatenate([attrs["mat"], np.zeros(1, np.uint8)])
@@ -126,6 +128,13 @@ class LidarSim:
         self._refl_inv = np.float32(1.0 / world.refl_res)
         self._el = np.radians(sensor.elevations_deg())
         self._porous = np.isin(np.arange(256), POROUS)
+        f32 = np.float32
+        self._plane = np.array(world.plane, dtype=np.float32)
+        self._pre = np.array([sensor.max_range_m, sensor.min_range_m, f32(6**0.5), sensor.range_noise_m,
+                              -sensor.snr_gain], dtype=np.float32)
+        self._post = np.array([1.0 - sensor.dropout, 1.0 / sensor.soft_range_m, sensor.vegetation_depth_m,
+                               1.0 / sensor.floor_m, 1.0 / sensor.bay_m, sensor.glass_keep,
+                               sensor.intensity_noise * 12**0.5, sensor.intensity_offset], dtype=np.float32)
         gx, gy, _ = (float(v) for v in world.plane)
         self._normal = (np.array([-gx, -gy, 1.0]) / np.sqrt(gx * gx + gy * gy + 1.0)).astype(np.float32)
 
@@ -133,14 +142,10 @@ class LidarSim:
         """Noise-free cast from a sensor-to-world pose: t_hit (inf: no hit), geometry_ids,
         primitive_ids, primitive_normals and the world-frame rays (numpy arrays, one row per
         beam direction). Safe to call from several threads at once."""
-        rot = pose[:3, :3].astype(np.float32)
         rays = np.empty((len(self.dirs), 6), dtype=np.float32)
-        rays[:, :3] = pose[:3, 3].astype(np.float32)
-        # Rotate without BLAS: a BLAS call leaves its worker threads spinning, and they starve
-        # Embree's threads (casts measured 3x slower right after a numpy matmul).
-        dx, dy, dz = self._dx, self._dy, self._dz
-        for k in range(3):
-            rays[:, 3 + k] = dx * rot[k, 0] + dy * rot[k, 1] + dz * rot[k, 2]
+        # Rotated in a compiled loop, not by BLAS: a BLAS call leaves its worker threads spinning,
+        # and they starve Embree's threads (casts measured 3x slower right after a numpy matmul).
+        self._k.rays(self._dx, self._dy, self._dz, pose[:3, :3].astype(np.float32), pose[:3, 3].astype(np.float32), rays)
         out = self.scene.cast_rays(self._o3c.Tensor.from_numpy(rays))
         res = {k: out[k].numpy() for k in ("t_hit", "geometry_ids", "primitive_ids", "primitive_normals")}
         res["rays"] = rays
@@ -156,6 +161,16 @@ class LidarSim:
         t[(t > self.sensor.max_range_m) | (t < self.sensor.min_range_m)] = np.inf
         return t
 
+    def _attrs(self, out, rays: np.ndarray):
+        """prim, |cos|, reflectance, material and ground flag of a cast's hits (rays: its (n, 6))."""
+        n = len(rays)
+        prim, cos = np.empty(n, np.int64), np.empty(n, np.float32)
+        refl, mat, ground = np.empty(n, np.float32), np.empty(n, np.uint8), np.empty(n, np.bool_)
+        self._k.surface_attrs(out["t_hit"], out["geometry_ids"], out["primitive_ids"], out["primitive_normals"], rays,
+                              self.objects_id, self.ground_id, self.tri_refl, self.tri_mat, self.world.refl_map,
+                              self._refl_o, self._refl_inv, prim, cos, refl, mat, ground)
+        return prim, cos, refl, mat, ground
+
     def _surfaces(self, pose: np.ndarray, rng: np.random.Generator, boxes: np.ndarray | None):
         """Where each ray returns from: range, |cos| of incidence, reflectance, material, primitive
         (triangle) and world directions. Porous surfaces (foliage, fences) stop a ray with
@@ -166,15 +181,7 @@ class LidarSim:
         t = out["t_hit"].copy()
         d_world = out["rays"][:, 3:]
         o = pose[:3, 3].astype(np.float32)
-        none = len(self.tri_refl) - 1
-        prim = np.where(out["geometry_ids"] == self.objects_id, out["primitive_ids"], none)
-        prim = np.minimum(prim, none)
-        cos = np.abs(np.einsum("ij,ij->i", out["primitive_normals"], d_world))
-        refl = self.tri_refl[prim]
-        g = np.flatnonzero(out["geometry_ids"] == self.ground_id)
-        refl[g] = self._ground_refl(o[0] + d_world[g, 0] * t[g], o[1] + d_world[g, 1] * t[g])
-        mat = self.tri_mat[prim]
-        ground = out["geometry_ids"] == self.ground_id
+        prim, cos, refl, mat, ground = self._attrs(out, out["rays"])
         step = np.float32(0.1)  # through a fence in one step; foliage's far side is another surface
         cand = np.flatnonzero(self._porous[mat] & (t <= sen.max_range_m))
         for _ in range(sen.porous_passes):
@@ -189,105 +196,38 @@ class LidarSim:
             rays[:, :3] = o + d_world[go] * t0[:, None]
             rays[:, 3:] = d_world[go]
             sub = self.scene.cast_rays(self._o3c.Tensor.from_numpy(rays))
-            th, gid = sub["t_hit"].numpy(), sub["geometry_ids"].numpy()
-            p = np.minimum(np.where(gid == self.objects_id, sub["primitive_ids"].numpy(), none), none)
-            t[go] = t0 + th
-            prim[go] = p
-            cos[go] = np.abs(np.einsum("ij,ij->i", sub["primitive_normals"].numpy(), d_world[go]))
-            refl[go] = self.tri_refl[p]
-            mat[go] = self.tri_mat[p]
-            ground[go] = gid == self.ground_id
-            gg = np.flatnonzero(gid == self.ground_id)
-            if len(gg):
-                hit = rays[gg, :3] + d_world[go[gg]] * th[gg, None]
-                refl[go[gg]] = self._ground_refl(hit[:, 0], hit[:, 1])
+            sub = {k: sub[k].numpy() for k in ("t_hit", "geometry_ids", "primitive_ids", "primitive_normals")}
+            prim[go], cos[go], refl[go], mat[go], ground[go] = self._attrs(sub, rays)
+            t[go] = t0 + sub["t_hit"]
             cand = go[self._porous[mat[go]] & (t[go] <= sen.max_range_m)]  # the next porous surface
         if boxes is not None and len(boxes):
             tb, cb, rb = cast_boxes(boxes, pose, d_world, self._el, sen.n_azimuth, t_limit=t)
             near = np.flatnonzero(tb < t)
-            t[near], cos[near], refl[near], mat[near], prim[near] = tb[near], cb[near], rb[near], MAT_SOLID, none
+            t[near], cos[near], refl[near], mat[near], prim[near] = tb[near], cb[near], rb[near], MAT_SOLID, len(self.tri_refl) - 1
             ground[near] = False
-        if self.world.relief_map is not None:
-            self._relief(t, ground, o, d_world)
+        self._relief(t, ground, o, d_world)
         return t, cos, refl, mat, prim, d_world
 
     def _relief(self, t: np.ndarray, ground: np.ndarray, o: np.ndarray, d_world: np.ndarray) -> None:
         """Move ground hits along their rays onto the relief h above the plane (first order:
         dt = h / (d . n), n the plane's normal; at most RELIEF_MAX_SHIFT_M for grazing rays)."""
-        g = np.flatnonzero(ground & np.isfinite(t))
-        if not len(g):
-            return
-        x = o[0] + d_world[g, 0] * t[g]
-        y = o[1] + d_world[g, 1] * t[g]
-        h, w = self.world.relief_map.shape
-        i = ((x - self._refl_o[0]) * self._refl_inv).astype(np.int32)
-        j = ((y - self._refl_o[1]) * self._refl_inv).astype(np.int32)
-        np.clip(i, 0, h - 1, out=i)
-        np.clip(j, 0, w - 1, out=j)
-        nx, ny, nz = self._normal  # (no BLAS: see cast())
-        dn = d_world[g, 0] * nx + d_world[g, 1] * ny + d_world[g, 2] * nz
-        shift = self.world.relief_map[i, j] / np.minimum(dn, np.float32(-0.03))
-        np.clip(shift, -RELIEF_MAX_SHIFT_M, RELIEF_MAX_SHIFT_M, out=shift)
-        t[g] += shift
+        if self.world.relief_map is not None:
+            self._k.relief(t, ground, o, d_world, self.world.relief_map, self._refl_o, self._refl_inv, self._normal,
+                           np.float32(-0.03), np.float32(RELIEF_MAX_SHIFT_M))
 
     def scan(self, pose: np.ndarray, rng: np.random.Generator, boxes: np.ndarray | None = None) -> np.ndarray:
         """One scan (N, 4) float32 x, y, z, intensity in the sensor frame of the static world and
         the moving `boxes` (world.BOX_COLS), with range noise, dropout and intensity drawn from
-        rng (deterministic for a seed)."""
-        sen = self.sensor
-        f32 = np.float32
-        n = len(self.dirs)
+        rng (deterministic for a seed). Range noise is triangular (u1 + u2 - 1, sd 1 / sqrt(6)),
+        intensity noise uniform of the configured standard deviation."""
         t, cos, refl, mat, prim, d_world = self._surfaces(pose, rng, boxes)
-        valid = (t <= sen.max_range_m) & (t >= sen.min_range_m)
-        t = np.where(valid, t, f32(1.0))
-        o = pose[:3, 3].astype(np.float32)
-        # One batch of uniforms: range noise (triangular: u1 + u2 - 1, sd 1/sqrt(6)), dropout,
-        # intensity noise.
-        uni = rng.random(4 * n, dtype=np.float32)
-        noise = uni[:n] + uni[n:2 * n]
-        noise -= f32(1.0)
-        noise *= f32(6**0.5)
-        r = t + noise * f32(sen.range_noise_m)
-        inv = f32(50.0) / r
-        snr = refl * cos * inv * inv
-        p_keep = f32(1.0 - sen.dropout) * (f32(1.0) - np.exp(f32(-sen.snr_gain) * snr))
-        x = r * f32(1.0 / sen.soft_range_m)
-        x *= x
-        x *= x
-        p_keep /= f32(1.0) + x * x
-        veg = np.flatnonzero(mat == MAT_VEGETATION)
-        r[veg] += np.abs(noise[veg]) * f32(sen.vegetation_depth_m)
-        fac = np.flatnonzero((mat == MAT_FACADE) & valid)
-        if len(fac):
-            hx = o[0] + d_world[fac, 0] * t[fac]
-            hy = o[1] + d_world[fac, 1] * t[fac]
-            gx, gy, gc = (f32(v) for v in self.world.plane)
-            hz = o[2] + d_world[fac, 2] * t[fac] - (gx * hx + gy * hy + gc)
-            ax = self.tri_axis[prim[fac]]
-            along = hx * ax[:, 0] + hy * ax[:, 1]
-            fz = np.mod(hz * f32(1.0 / sen.floor_m), f32(1.0))
-            fu = np.mod(along * f32(1.0 / sen.bay_m), f32(1.0))
-            glass = (fz > 0.35) & (fz < 0.85) & (fu > 0.2) & (fu < 0.8) & (hz > 1.0)
-            p_keep[fac[glass]] *= f32(sen.glass_keep)
-            refl[fac[glass]] *= f32(0.3)
-        keep = valid & (uni[2 * n:3 * n] < p_keep)
-        x = r * f32(1 / 45.0)
-        inten = refl * (f32(0.75) + f32(0.25) * cos) / (f32(1.0) + x * x * x)
-        # Uniform noise of the configured standard deviation (sqrt(12) * sd wide).
-        inten *= f32(1.0) + (uni[3 * n:] - f32(0.5)) * f32(sen.intensity_noise * 12**0.5)
-        inten -= f32(sen.intensity_offset)
-        pts = self._dirs4 * r[:, None]
-        q = np.clip(inten, 0.0, 0.99)
-        q *= f32(100)
-        np.rint(q, out=q)
-        q /= f32(100)  # KITTI stores reflectance in steps of 0.01
-        pts[:, 3] = q
-        return pts.compress(keep, axis=0)  # (much faster than pts[keep])
-
-    def _ground_refl(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        h, w = self.world.refl_map.shape
-        i = ((x - self._refl_o[0]) * self._refl_inv).astype(np.int32)
-        j = ((y - self._refl_o[1]) * self._refl_inv).astype(np.int32)
-        np.clip(i, 0, h - 1, out=i)
-        np.clip(j, 0, w - 1, out=j)
-        return self.world.refl_map[i, j]
+        n = len(t)
+        uni = rng.random(4 * n, dtype=np.float32)  # range noise (two), dropout, intensity noise
+        valid, r, noise, arg = np.empty(n, np.bool_), np.empty(n, np.float32), np.empty(n, np.float32), np.empty(n, np.float32)
+        self._k.returns_pre(t, refl, cos, uni, self._pre, valid, r, noise, arg)
+        np.exp(arg, out=arg)
+        pts = np.empty((n, 4), np.float32)
+        m = self._k.returns_post(t, r, noise, arg, refl, cos, mat, prim, valid, uni, pose[:3, 3].astype(np.float32),
+                                 d_world, self.tri_axis, self._plane, self.dirs, self._post, MAT_VEGETATION, MAT_FACADE,
+                                 pts)
+        return pts[:m].copy()
