@@ -8,6 +8,7 @@ move (lcdbench.sim.dynamics) as they stand at the frame's time. `sim:frames=N` k
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 from collections import OrderedDict
@@ -44,6 +45,17 @@ def _caster(scenario: Scenario, sensor: C.SensorConfig):
         while len(_CASTERS) > _CASTERS_MAX:
             _CASTERS.popitem(last=False)
     return entry
+
+
+@functools.lru_cache(maxsize=32)
+def _scenario(sequence: str, frames: int | None, spec: str) -> Scenario:
+    """A sequence's scenario, planned once per process (a run opens each sequence more than
+    once: for its identity and to run it); its poses and times are read-only, as it is shared.
+    spec: the repr of the sequence's SeqSpec (part of the key)."""
+    scen = procedural(sequence, frames=frames)
+    scen.poses.setflags(write=False)
+    scen.times.setflags(write=False)
+    return scen
 
 
 class SimSequence(Sequence):
@@ -146,4 +158,4 @@ class SimDataset(Dataset):
     def open(self, sequence: str) -> SimSequence:
         if sequence not in C.SEQUENCES:
             raise ConfigError(f"sim dataset has no sequence {sequence!r}; known: {', '.join(C.SEQUENCES)}")
-        return SimSequence(sequence, procedural(sequence, frames=self.options.get("frames")))
+        return SimSequence(sequence, _scenario(sequence, self.options.get("frames"), repr(C.SEQUENCES[sequence])))
