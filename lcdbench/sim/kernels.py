@@ -26,7 +26,8 @@ _F1 = np.float32(1.0)
 
 
 @nb.njit(cache=True, nogil=True)
-def rays(dx, dy, dz, rot, origin, out):  # pragma: no cover - compiled
+def rays(dx: np.ndarray, dy: np.ndarray, dz: np.ndarray, rot: np.ndarray, origin: np.ndarray,
+         out: np.ndarray) -> None:  # pragma: no cover - compiled
     """out (n, 6): origin, then rot @ d for every beam direction d."""
     for i in range(dx.shape[0]):
         out[i, 0] = origin[0]
@@ -47,8 +48,10 @@ def _ground_refl(x, y, refl_map, refl_o, refl_inv):  # pragma: no cover - compil
 
 
 @nb.njit(cache=True, nogil=True)
-def surface_attrs(t_hit, gid, pid, normals, ray, objects_id, ground_id, tri_refl, tri_mat, refl_map, refl_o,
-                  refl_inv, prim, cos, refl, mat, ground):  # pragma: no cover - compiled
+def surface_attrs(t_hit: np.ndarray, gid: np.ndarray, pid: np.ndarray, normals: np.ndarray, ray: np.ndarray,
+                  objects_id: int, ground_id: int, tri_refl: np.ndarray, tri_mat: np.ndarray, refl_map: np.ndarray,
+                  refl_o: np.ndarray, refl_inv: np.float32, prim: np.ndarray, cos: np.ndarray, refl: np.ndarray,
+                  mat: np.ndarray, ground: np.ndarray) -> None:  # pragma: no cover - compiled
     """Attributes of the surface each ray of a cast (ray: (n, 6) origins and directions) hit."""
     none = tri_refl.shape[0] - 1
     for i in range(t_hit.shape[0]):
@@ -71,7 +74,9 @@ def surface_attrs(t_hit, gid, pid, normals, ray, objects_id, ground_id, tri_refl
 
 
 @nb.njit(cache=True, nogil=True)
-def relief(t, ground, o, d, relief_map, refl_o, refl_inv, normal, dn_max, max_shift):  # pragma: no cover
+def relief(t: np.ndarray, ground: np.ndarray, o: np.ndarray, d: np.ndarray, relief_map: np.ndarray,
+           refl_o: np.ndarray, refl_inv: np.float32, normal: np.ndarray, dn_max: np.float32,
+           max_shift: np.float32) -> None:  # pragma: no cover - compiled
     """t of every finite ground hit moves by h / min(d . n, dn_max), clipped to +-max_shift."""
     h, w = relief_map.shape
     nx, ny, nz = normal[0], normal[1], normal[2]
@@ -89,8 +94,10 @@ def relief(t, ground, o, d, relief_map, refl_o, refl_inv, normal, dn_max, max_sh
 
 
 @nb.njit(cache=True, nogil=True)
-def box_hits(b0, nbeam, a0, ncol, n_azimuth, dmin, par, box_refl, d, t_limit, use_limit,
-             t_best, cos_best, refl_best):  # pragma: no cover - compiled
+def box_hits(b0: np.ndarray, nbeam: np.ndarray, a0: np.ndarray, ncol: np.ndarray, n_azimuth: int,
+             dmin: np.ndarray, par: np.ndarray, box_refl: np.ndarray, d: np.ndarray, t_limit: np.ndarray,
+             use_limit: bool, t_best: np.ndarray, cos_best: np.ndarray,
+             refl_best: np.ndarray) -> None:  # pragma: no cover - compiled
     """Slab test of each box (par: its slab bounds relative to the origin and its turn, float32)
     on the rays of its window (beams b0.. b0 + nbeam, columns a0.. a0 + ncol, wrapping), the
     nearest hit of each ray kept (of equal ones, the last box)."""
@@ -127,7 +134,8 @@ def box_hits(b0, nbeam, a0, ncol, n_azimuth, dmin, par, box_refl, d, t_limit, us
 
 
 @nb.njit(cache=True, nogil=True)
-def returns_pre(t, refl, cos, uni, c, valid, r_out, noise_out, arg_out):  # pragma: no cover - compiled
+def returns_pre(t: np.ndarray, refl: np.ndarray, cos: np.ndarray, uni: np.ndarray, c: np.ndarray, valid: np.ndarray,
+                r_out: np.ndarray, noise_out: np.ndarray, arg_out: np.ndarray) -> None:  # pragma: no cover - compiled
     """Validity, the noisy range and the exponent -snr_gain * snr of the keep probability.
     c: max_range, min_range, sqrt(6), range_noise, -snr_gain (float32)."""
     n = t.shape[0]
@@ -149,8 +157,10 @@ def returns_pre(t, refl, cos, uni, c, valid, r_out, noise_out, arg_out):  # prag
 
 
 @nb.njit(cache=True, nogil=True)
-def returns_post(t, r, noise, e, refl, cos, mat, prim, valid, uni, o, d, tri_axis, plane, dirs, c,
-                 mat_vegetation, mat_facade, pts):  # pragma: no cover - compiled
+def returns_post(t: np.ndarray, r: np.ndarray, noise: np.ndarray, e: np.ndarray, refl: np.ndarray, cos: np.ndarray,
+                 mat: np.ndarray, prim: np.ndarray, valid: np.ndarray, uni: np.ndarray, o: np.ndarray, d: np.ndarray,
+                 tri_axis: np.ndarray, plane: np.ndarray, dirs: np.ndarray, c: np.ndarray, mat_vegetation: int,
+                 mat_facade: int, pts: np.ndarray) -> int:  # pragma: no cover - compiled
     """Fills pts (n, 4) with the kept points in order and returns how many; e = exp(arg) of
     returns_pre. c: 1 - dropout, 1 / soft_range, vegetation_depth, 1 / floor, 1 / bay,
     glass_keep, intensity_noise * sqrt(12), intensity_offset (float32)."""
