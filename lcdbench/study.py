@@ -123,28 +123,33 @@ def recall(m: dict[str, Any]) -> float:
     return float(m["recall_at_100p"]["paper"])
 
 
-def study_markdown(rows: list[dict[str, Any]]) -> str:
-    """One table per (descriptor, protocol): every variant's R@100P (paper / strict), max F1, AUC."""
+def study_markdown(rows: list[dict[str, Any]], simulated: bool) -> str:
+    """One table per (descriptor, protocol): every variant's R@100P (paper / strict), max F1, AUC;
+    each table's title says SIMULATED when the data are."""
     out = []
+    label = "; SIMULATED" if simulated else ""
     keys = list(dict.fromkeys((r["descriptor"], r["protocol"]) for r in rows))
     for d, p in keys:
         sel = [r for r in rows if (r["descriptor"], r["protocol"]) == (d, p)]
-        out.append(f"#### {d}, {p} (sequences {', '.join(sel[0]['sequences'])}; SIMULATED)\n")
+        out.append(f"#### {d}, {p} (sequences {', '.join(sel[0]['sequences'])}{label})\n")
         out.append("| matcher | R@100P paper | R@100P strict | max F1 | ROC AUC |")
         out.append("| --- | --- | --- | --- | --- |")
         for r in sel:
             m = r["metrics"]
-            out.append(
-                f"| {r['variant']} | {100 * recall(m):.1f}% | {100 * m['recall_at_100p']['strict']:.1f}% "
-                f"| {m['max_f1']:.3f} | {m['roc_auc']:.3f} |"
-            )
+            # NaN comes back from study.json as null
+            f = {k: float("nan") if v is None else float(v) for k, v in
+                 (("paper", m["recall_at_100p"]["paper"]), ("strict", m["recall_at_100p"]["strict"]),
+                  ("f1", m["max_f1"]), ("auc", m["roc_auc"]))}
+            out.append(f"| {r['variant']} | {100 * f['paper']:.1f}% | {100 * f['strict']:.1f}% "
+                       f"| {f['f1']:.3f} | {f['auc']:.3f} |")
         out.append("")
     return "\n".join(out)
 
 
-def contrast_figure(rows: list[dict[str, Any]], path) -> None:
+def contrast_figure(rows: list[dict[str, Any]], path, simulated: bool) -> None:
     """R@100P against the contrast window for the grid variants (score = the default), one line
-    per sequence length, a panel per (descriptor, protocol)."""
+    per sequence length, a panel per (descriptor, protocol); the title says SIMULATED when the
+    data are."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -173,17 +178,17 @@ def contrast_figure(rows: list[dict[str, Any]], path) -> None:
         ax.set_title(f"{d}, {p}", fontsize=9)
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=7)
-    fig.suptitle(f"SeqSLAM contrast enhancement: R@100P against the contrast window (score {score}; SIMULATED data)",
+    fig.suptitle(f"SeqSLAM contrast enhancement: R@100P against the contrast window (score {score}{'; SIMULATED data' if simulated else ''})",
                  fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
 
 
-def study_figure(rows: list[dict[str, Any]], path) -> None:
+def study_figure(rows: list[dict[str, Any]], path, simulated: bool) -> None:
     """R@100P and max F1 against the sequence length, one line per score (contrast window at
     its default), two rows of panels per descriptor, a column per protocol; nearest and
-    openseqslam (non-causal) as horizontal lines."""
+    openseqslam (non-causal) as horizontal lines; the title says SIMULATED when the data are."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -213,7 +218,8 @@ def study_figure(rows: list[dict[str, Any]], path) -> None:
             ax.grid(alpha=0.3)
             ax.set_title(f"{d}, {p}", fontsize=9)
     axes[0][0].legend(fontsize=7)
-    fig.suptitle("Matcher study (SIMULATED data): what sequence matching does to each descriptor", fontsize=10)
+    fig.suptitle(f"Matcher study{' (SIMULATED data)' if simulated else ''}: what sequence matching does to each descriptor",
+                 fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)

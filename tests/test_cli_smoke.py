@@ -55,6 +55,24 @@ def test_run_on_kitti_layout_and_truncated_scan(tmp_path: Path) -> None:
     assert (tmp_path / "ok" / "result.json").exists() and not (tmp_path / "bad" / "result.json").exists()
 
 
+def test_study_matchers_on_chosen_sequences(tmp_path: Path) -> None:
+    """--sequence picks the sequences (e.g. training ones, to choose settings off the test set);
+    an unknown one is a one-line error; the tables say SIMULATED only for simulated data."""
+    from lcdbench.study import study_markdown
+
+    out = tmp_path / "study"
+    args = ["study-matchers", "--descriptors", "sad", "--protocols", "T1_R0.1", "-s", "02", "-n", "30", "-o", str(out)]
+    res = CliRunner().invoke(cli, args)
+    assert res.exit_code == 0, res.output
+    data = json.loads((out / "study.json").read_text())
+    assert data["sequences"] == ["02"] and data["simulated"] is True
+    assert all(row["sequences"] == ["02"] for row in data["rows"])
+    assert "(sequences 02; SIMULATED)" in (out / "study.md").read_text()
+    assert "SIMULATED" not in study_markdown(data["rows"], simulated=False)
+    bad = CliRunner().invoke(cli, ["study-matchers", "--descriptors", "sad", "-s", "99", "-n", "30", "-o", str(tmp_path / "x")])
+    assert bad.exit_code == 2 and "99" in bad.output and len(bad.output.strip().splitlines()) == 1
+
+
 def test_study_matchers_equals_the_runs_it_stands_for(tmp_path: Path) -> None:
     """The study's nearest and openseqslam rows are exactly what `run` gives with those matchers."""
     from lcdbench.study import default_variants
