@@ -14,7 +14,9 @@ import numba as nb
 import numpy as np
 
 from lcdbench.errors import LcdError
-from lcdbench.threads import kernel_threads
+from lcdbench.threads import kernel_threads, prefer_openmp_layer
+
+prefer_openmp_layer()
 
 #: References per block (64 x 1024 float64 = 512 KiB: a few blocks fit a core's L2 cache).
 _REF_BLOCK = 64

@@ -24,7 +24,9 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from lcdbench.threads import kernel_threads
+from lcdbench.threads import kernel_threads, prefer_openmp_layer
+
+prefer_openmp_layer()
 
 #: References per block: the inner loops run over them (vectorised); a block's spectra stay in L2.
 _REF_BLOCK = 64

@@ -1,4 +1,4 @@
-"""Thread limits for stages that lose from a threaded BLAS."""
+"""Thread limits for stages that lose from a threaded BLAS, and for compiled (numba) kernels."""
 
 from __future__ import annotations
 
@@ -29,3 +29,13 @@ def kernel_threads(available: int) -> int:
     if limit.isdigit() and int(limit) > 0:
         return max(1, min(available, int(limit)))
     return max(1, available)
+
+
+def prefer_openmp_layer() -> None:
+    """Make numba's parallel kernels try its OpenMP threading layer first. Its default order
+    tries TBB first; where Open3D has loaded its own, older TBB into the process (any run that
+    simulates scans), numba then prints a NumbaWarning that TBB is too old and falls back to
+    OpenMP anyway. Call before the first parallel kernel runs."""
+    import numba
+
+    numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]

@@ -115,3 +115,24 @@ def test_config() -> None:
 def test_registered() -> None:
     d = registry.create("descriptor", "sad")
     assert isinstance(d, SAD) and d.name == "sad"
+
+
+def test_parallel_kernels_quiet_beside_open3d() -> None:
+    """With Open3D's older TBB loaded (any run that simulates scans), the parallel distance
+    kernels start without numba's 'TBB too old' warning (a fresh process: numba picks its
+    threading layer once)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import warnings, numpy as np, open3d\n"
+        "from numba.core.errors import NumbaWarning\n"
+        "warnings.simplefilter('error', NumbaWarning)\n"
+        "from descriptors.cityblock import cityblock\n"
+        "a = np.random.default_rng(0).random((40, 16)).astype(np.float32)\n"
+        "cityblock(a, a)\n"
+        "import numba; print(numba.threading_layer())\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "TBB" not in res.stderr
