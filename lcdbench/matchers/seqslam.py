@@ -46,8 +46,9 @@ Scores (`score`), all higher = more confident:
 LiDAR maps without appearance change between passes it removed most of what the descriptors
 knew: sad under T1_R1 went from 59% recall at 100% precision without it to 0-12% with it on
 sim-9, 70% and 0-33% on sim-11), and the ratio score with an exclusion of d_thresh_m. The study
-rerun on sim-11 (`reports/sim/matcher_study/`) prefers longer sequences under viewpoint noise
-(80 m) and `nearest` under revisits; the defaults stay until the next report chooses again. `openseqslam` is the same matcher with
+rerun on sim-11 (`reports/sim/matcher_study/`, test sequences; `matcher_study_train/`,
+training sequences) prefers longer sequences (80 m under viewpoint noise, 40-80 m under
+revisits, where `nearest` stays ahead); the defaults stay until the next report chooses again. `openseqslam` is the same matcher with
 OpenSeqSLAM's own frame-count defaults (10 / 10 / 10 frames, contrast on) and ratio score.
 
 Differences from OpenSeqSLAM, all at the borders or in the candidate mask:
