@@ -128,9 +128,9 @@ class LidarSim:
         self._refl_inv = np.float32(1.0 / world.refl_res)
         self._el = np.radians(sensor.elevations_deg())
         self._porous = np.isin(np.arange(256), POROUS)
-        f32 = np.float32
         self._plane = np.array(world.plane, dtype=np.float32)
-        self._pre = np.array([sensor.max_range_m, sensor.min_range_m, f32(6**0.5), sensor.range_noise_m,
+        # The return model's constants as float32, in the order kernels.returns_pre / _post take them.
+        self._pre = np.array([sensor.max_range_m, sensor.min_range_m, 6**0.5, sensor.range_noise_m,
                               -sensor.snr_gain], dtype=np.float32)
         self._post = np.array([1.0 - sensor.dropout, 1.0 / sensor.soft_range_m, sensor.vegetation_depth_m,
                                1.0 / sensor.floor_m, 1.0 / sensor.bay_m, sensor.glass_keep,
