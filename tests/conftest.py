@@ -1,4 +1,5 @@
-"""Shared fixtures: an isolated cache per test session, progress bars off, the KITTI folder."""
+"""Shared fixtures: an isolated cache per test session, progress bars off, the KITTI folder,
+reproducible hypothesis examples."""
 
 from __future__ import annotations
 
@@ -6,11 +7,18 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 REPO = Path(__file__).resolve().parents[1]
 KITTI = REPO.parent / "shared" / "kitti"
 
 os.environ.setdefault("LCDBENCH_PROGRESS", "0")
+
+# The same hypothesis examples on every run, so that a CI result can be reproduced (a random
+# draw once found a case the properties had asserted too tightly); `--hypothesis-profile=default`
+# draws new ones.
+settings.register_profile("lcdbench", derandomize=True)
+settings.load_profile("lcdbench")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

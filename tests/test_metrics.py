@@ -118,7 +118,7 @@ def test_perfect_scores_give_paper_recall_one(raw, flags) -> None:
     assert m["recall_at_100p"]["strict"] == pytest.approx(correct.sum() / n)
     assert m["average_precision"] == pytest.approx(1.0) and m["max_f1"] == pytest.approx(1.0)
     if not correct.all():
-        assert m["roc_auc"] == 1.0
+        assert m["roc_auc"] == pytest.approx(1.0)  # sklearn's trapezoid sums to 1 - 1e-16 for some splits
 
 
 # -- fixed cases ------------------------------------------------------------------------------
