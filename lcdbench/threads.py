@@ -32,10 +32,11 @@ def kernel_threads(available: int) -> int:
 
 
 def prefer_openmp_layer() -> None:
-    """Make numba's parallel kernels try its OpenMP threading layer first. Its default order
-    tries TBB first; where Open3D has loaded its own, older TBB into the process (any run that
-    simulates scans), numba then prints a NumbaWarning that TBB is too old and falls back to
-    OpenMP anyway. Call before the first parallel kernel runs."""
+    """Make numba's parallel kernels try its OpenMP threading layer first, then its own
+    workqueue, TBB last. Its default order tries TBB first; where Open3D has loaded its own,
+    older TBB into the process (any run that simulates scans), numba then prints a NumbaWarning
+    that TBB is too old and falls back to OpenMP anyway. Call before the first parallel kernel
+    runs."""
     import numba
 
-    numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
+    numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
