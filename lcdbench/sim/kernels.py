@@ -38,13 +38,12 @@ def rays(dx: np.ndarray, dy: np.ndarray, dz: np.ndarray, rot: np.ndarray, origin
 
 
 @nb.njit(cache=True, nogil=True)
-def _ground_refl(x, y, refl_map, refl_o, refl_inv):  # pragma: no cover - compiled
-    h, w = refl_map.shape
-    i = np.int32((x - refl_o[0]) * refl_inv)
-    j = np.int32((y - refl_o[1]) * refl_inv)
-    i = min(max(i, 0), h - 1)
-    j = min(max(j, 0), w - 1)
-    return refl_map[i, j]
+def _cell(x, y, raster, refl_o, refl_inv):  # pragma: no cover - compiled
+    """The ground raster's value at (x, y) (cells truncated, clipped to the raster)."""
+    h, w = raster.shape
+    i = min(max(np.int32((x - refl_o[0]) * refl_inv), 0), h - 1)
+    j = min(max(np.int32((y - refl_o[1]) * refl_inv), 0), w - 1)
+    return raster[i, j]
 
 
 @nb.njit(cache=True, nogil=True)
@@ -68,7 +67,7 @@ def surface_attrs(t_hit: np.ndarray, gid: np.ndarray, pid: np.ndarray, normals: 
         if g:
             x = ray[i, 0] + ray[i, 3] * t_hit[i]
             y = ray[i, 1] + ray[i, 4] * t_hit[i]
-            refl[i] = _ground_refl(x, y, refl_map, refl_o, refl_inv)
+            refl[i] = _cell(x, y, refl_map, refl_o, refl_inv)
         else:
             refl[i] = tri_refl[p]
 
@@ -78,17 +77,14 @@ def relief(t: np.ndarray, ground: np.ndarray, o: np.ndarray, d: np.ndarray, reli
            refl_o: np.ndarray, refl_inv: np.float32, normal: np.ndarray, dn_max: np.float32,
            max_shift: np.float32) -> None:  # pragma: no cover - compiled
     """t of every finite ground hit moves by h / min(d . n, dn_max), clipped to +-max_shift."""
-    h, w = relief_map.shape
     nx, ny, nz = normal[0], normal[1], normal[2]
     for k in range(t.shape[0]):
         if not (ground[k] and np.isfinite(t[k])):
             continue
         x = o[0] + d[k, 0] * t[k]
         y = o[1] + d[k, 1] * t[k]
-        i = min(max(np.int32((x - refl_o[0]) * refl_inv), 0), h - 1)
-        j = min(max(np.int32((y - refl_o[1]) * refl_inv), 0), w - 1)
         dn = d[k, 0] * nx + d[k, 1] * ny + d[k, 2] * nz
-        s = relief_map[i, j] / min(dn, dn_max)
+        s = _cell(x, y, relief_map, refl_o, refl_inv) / min(dn, dn_max)
         s = min(max(s, -max_shift), max_shift)
         t[k] += s
 
@@ -136,7 +132,8 @@ def box_hits(b0: np.ndarray, nbeam: np.ndarray, a0: np.ndarray, ncol: np.ndarray
 @nb.njit(cache=True, nogil=True)
 def returns_pre(t: np.ndarray, refl: np.ndarray, cos: np.ndarray, uni: np.ndarray, c: np.ndarray, valid: np.ndarray,
                 r_out: np.ndarray, noise_out: np.ndarray, arg_out: np.ndarray) -> None:  # pragma: no cover - compiled
-    """Validity, the noisy range and the exponent -snr_gain * snr of the keep probability.
+    """Validity, the noisy range and the exponent -snr_gain * snr of the keep probability; t is
+    set to 1 where it is not valid (as the facade test of returns_post reads it).
     c: max_range, min_range, sqrt(6), range_noise, -snr_gain (float32)."""
     n = t.shape[0]
     for i in range(n):

@@ -146,10 +146,14 @@ class LidarSim:
         # Rotated in a compiled loop, not by BLAS: a BLAS call leaves its worker threads spinning,
         # and they starve Embree's threads (casts measured 3x slower right after a numpy matmul).
         self._k.rays(self._dx, self._dy, self._dz, pose[:3, :3].astype(np.float32), pose[:3, 3].astype(np.float32), rays)
-        out = self.scene.cast_rays(self._o3c.Tensor.from_numpy(rays))
-        res = {k: out[k].numpy() for k in ("t_hit", "geometry_ids", "primitive_ids", "primitive_normals")}
+        res = self._cast_rays(rays)
         res["rays"] = rays
         return res
+
+    def _cast_rays(self, rays: np.ndarray) -> dict[str, np.ndarray]:
+        """The scene's hits of rays (n, 6) as numpy arrays."""
+        out = self.scene.cast_rays(self._o3c.Tensor.from_numpy(rays))
+        return {k: out[k].numpy() for k in ("t_hit", "geometry_ids", "primitive_ids", "primitive_normals")}
 
     def ranges(self, pose: np.ndarray, boxes: np.ndarray | None = None) -> np.ndarray:
         """Noise-free range of every beam (inf where nothing is hit within range) to the static
@@ -195,8 +199,7 @@ class LidarSim:
             t0 = t[go] + step
             rays[:, :3] = o + d_world[go] * t0[:, None]
             rays[:, 3:] = d_world[go]
-            sub = self.scene.cast_rays(self._o3c.Tensor.from_numpy(rays))
-            sub = {k: sub[k].numpy() for k in ("t_hit", "geometry_ids", "primitive_ids", "primitive_normals")}
+            sub = self._cast_rays(rays)
             prim[go], cos[go], refl[go], mat[go], ground[go] = self._attrs(sub, rays)
             t[go] = t0 + sub["t_hit"]
             cand = go[self._porous[mat[go]] & (t[go] <= sen.max_range_m)]  # the next porous surface
