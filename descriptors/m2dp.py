@@ -72,6 +72,14 @@ class M2DP(Descriptor):
         "num_angle_bins": 16,  # t
         "num_radius_bins": 8,  # l
     }
+    param_docs: ClassVar[dict[str, str]] = {
+        "input": "point cloud read: 'scan' (the frame's raw scan) or 'points' (the local map's occupied cells)",
+        "sign_rule": "principal-axis signs: 'skew' (rotation invariant) or 'pca' (the original's MATLAB convention)",
+        "num_azimuths": "p: projection-plane azimuths over [-pi/2, pi/2]",
+        "num_elevations": "q: projection-plane elevations over [0, pi/2]",
+        "num_angle_bins": "t: polar angle bins over [-pi, pi] in each plane",
+        "num_radius_bins": "l: polar radius bins in each plane, squared-spaced edges up to the farthest point",
+    }
 
     def _init(self, conf: dict[str, Any]) -> None:
         if conf["input"] not in CLOUD_INPUTS:

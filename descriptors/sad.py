@@ -33,6 +33,10 @@ class SAD(Descriptor):
     name = "sad"
     inputs = ("top_view",)
     default_conf: dict[str, Any] = {"size": [32, 32], "patch_side": 8}
+    param_docs = {
+        "size": "[rows, cols] the top view is block-averaged down to (pixels; the top view's shape must be a multiple)",
+        "patch_side": "side of the square patches normalised to mean 0, std 1 (downsampled pixels; divides size)",
+    }
 
     def _init(self, conf: dict[str, Any]) -> None:
         size, side = conf["size"], conf["patch_side"]

@@ -73,6 +73,14 @@ class ScanContext(Descriptor):
         "lidar_height": 2.0,  # metres added to z (the original's LIDAR_HEIGHT)
         "ring_key_candidates": 0,  # 0 = off; k > 0: full distance only for the k ring-key nearest
     }
+    param_docs: ClassVar[dict[str, str]] = {
+        "input": "point cloud read: 'scan' (the frame's raw scan) or 'points' (the local map's occupied cells)",
+        "num_rings": "radial bins, equal widths from 0 to max_range",
+        "num_sectors": "azimuth bins over the full 360 degrees (the shift search steps by one)",
+        "max_range": "horizontal range kept (metres); 'auto': 80 on scans, the mapper's radius on map cells",
+        "lidar_height": "added to z before taking bin maxima, bins clipped at 0 (metres)",
+        "ring_key_candidates": "0 = off; k > 0: only the k ring-key nearest references get the full distance",
+    }
 
     def _init(self, conf: dict[str, Any]) -> None:
         for key in ("num_rings", "num_sectors"):

@@ -27,7 +27,8 @@ class Descriptor(ABC):
     """Base class of descriptor plugins (hloc style: `_init` / `_describe` behind validation).
 
     Subclasses set `name`, `inputs` (a subset of `top_view`, `voxels`, `points`),
-    `default_conf` (every parameter's one default) and optionally `map_spec`, and implement
+    `default_conf` (every parameter's one default), `param_docs` (a one-line meaning, with units,
+    of every `default_conf` key; `lcdbench list NAME` shows them) and optionally `map_spec`, and implement
     `_describe`. `distance` defaults to squared Euclidean (eq. 6 of the paper); a descriptor
     with its own metric overrides `_distance`.
 
@@ -40,6 +41,7 @@ class Descriptor(ABC):
     name: ClassVar[str] = ""
     inputs: ClassVar[tuple[str, ...]] = ()
     default_conf: ClassVar[dict[str, Any]] = {}
+    param_docs: ClassVar[dict[str, str]] = {}
     map_spec: ClassVar[MapSpec] = MapSpec()
     rotation_invariant: ClassVar[bool] = False
 

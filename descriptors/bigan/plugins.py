@@ -46,6 +46,13 @@ class _BiGANDescriptor(Descriptor):
     default_conf: ClassVar[dict[str, Any]] = {
         "weights": None, "untrained_seed": 0, "batch_size": 256, "threads": 0, "device": "cpu",
     }
+    param_docs: ClassVar[dict[str, str]] = {
+        "weights": "weights file (.pt) to load; null = the bundled file; 'untrained' = the seeded random-init control",
+        "untrained_seed": "seed of the networks' initialisation under weights=untrained",
+        "batch_size": "maps encoded per forward pass (memory only, same features)",
+        "threads": "torch CPU threads while describing (0 = torch's default)",
+        "device": "torch device the encoders run on ('cpu', 'cuda')",
+    }
 
     def _init(self, conf: dict[str, Any]) -> None:
         self._encoders: dict[str, Any] | None = None
@@ -155,5 +162,11 @@ class MixAsync(_BiGANDescriptor):
     default_conf = {
         "weights": None, "weights_2d": None, "weights_3d": None, "untrained_seed": 0,
         "batch_size": 256, "threads": 0, "device": "cpu",
+    }
+    param_docs = {
+        **_BiGANDescriptor.param_docs,
+        "weights": "only 'untrained' (the seeded random-init control of both encoders); files: weights_2d, weights_3d",
+        "weights_2d": "weights file (.pt) of the 2D encoder; null = the bundled 2d.pt",
+        "weights_3d": "weights file (.pt) of the 3D encoder; null = the bundled 3d.pt",
     }
     sources = {"2d": ("weights_2d", "2d"), "3d": ("weights_3d", "3d")}
