@@ -9,7 +9,7 @@ import pytest
 from lcdbench.datasets.sim import SimDataset, SimSequence
 from lcdbench.sim import config as C
 from lcdbench.sim.dynamics import SLOT_KERB_CAR
-from lcdbench.sim.revisit_stats import revisit_pairs, xy_yaw_from_z_up
+from lcdbench.simcheck.revisit_stats import revisit_pairs, xy_yaw_from_z_up
 
 
 @pytest.fixture(autouse=True)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from lcdbench.sim import config as C
-from lcdbench.sim import revisit_stats as R
+from lcdbench.simcheck import revisit_stats as R
 from lcdbench.sim.scenario import procedural
 
 KITTI = Path(__file__).resolve().parents[2] / "shared" / "kitti"
@@ -99,7 +99,7 @@ def test_simulated_revisits_are_as_varied_as_real_ones() -> None:
 
 
 def test_top_view_stats() -> None:
-    from lcdbench.sim.topview_stats import top_view_stats
+    from lcdbench.simcheck.topview_stats import top_view_stats
 
     tv = np.zeros((8, 8), np.uint8)
     tv[2, :] = 200  # a wall line
@@ -113,7 +113,7 @@ def test_top_view_stats() -> None:
 
 @pytest.mark.skipif(not (KITTI / "sequences" / "00" / "velodyne").is_dir(), reason="../shared/kitti absent")
 def test_top_view_stats_of_real_scans() -> None:
-    from lcdbench.sim.topview_stats import kitti_frames, summarize
+    from lcdbench.simcheck.topview_stats import kitti_frames, summarize
 
     s = summarize(kitti_frames(KITTI))
     assert s["views"] == 2 and 0.1 < s["occupied"] < 0.8 and 0.02 < s["edges"] < 0.3

@@ -42,7 +42,7 @@ def command(sequence: str | None, poses: str | None, calib: str | None, frames: 
     the file, height and tilt a ground plane fitted under the route.
 
     A revisit (for --revisit-stats) is a frame with an earlier frame within 5 m on the ground
-    plane, the 50 frames before it excluded (lcdbench/sim/revisit_stats.py).
+    plane, the 50 frames before it excluded (lcdbench/simcheck/revisit_stats.py).
     """
     from ..errors import ConfigError
 
@@ -91,7 +91,7 @@ def _revisit_table(sequence: str | None, kitti_root: str | None) -> str:
     from ..errors import ConfigError
     from ..protocol import Protocol
     from ..sim import config as C
-    from ..sim import revisit_stats as R
+    from ..simcheck import revisit_stats as R
     from ..sim.scenario import procedural
 
     if sequence is not None and sequence not in C.SEQUENCES:
@@ -124,7 +124,7 @@ def _revisit_table(sequence: str | None, kitti_root: str | None) -> str:
 
 def _topview_table(sequence: str, kitti_root: str | None) -> str:
     from ..sim import config as C
-    from ..sim import topview_stats as T
+    from ..simcheck import topview_stats as T
 
     rows = []
     if kitti_root is not None:

@@ -1,5 +1,7 @@
 """The embedded LiDAR simulator (SIMULATED data; the `sim` dataset is in lcdbench.datasets.sim).
 
+It imports nothing else of lcdbench; its comparisons with KITTI are in lcdbench.simcheck.
+
 config.py     sequence table (lengths, revisit styles), sensor and city parameters, SIM_VERSION
 roads.py      the road grid and routes with same- and opposite-direction revisits
 trajectory.py rounded lane paths, speed profiles at 10 Hz, poses on the sloped ground
@@ -13,6 +15,4 @@ scenario.py   a sequence's poses plus the recipe of its world (procedural or alo
 sensor.py     HDL-64E beam pattern and return model, ray cast with Open3D's RaycastingScene
               (static world, porous surfaces passed through) plus the moving boxes
 oracle.py     an independent analytic numpy caster that checks sensor.py in the tests
-revisit_stats.py  revisit geometry of a trajectory (offsets, headings), real vs simulated
-topview_stats.py  top-view statistics of local maps of a few scans, real vs simulated
 """

@@ -6,13 +6,21 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-#: Bumped whenever a change alters simulated scans or poses (part of every sim identity()).
+#: Bumped whenever a change alters simulated scans or poses (part of every sim identity() and
+#: scan-cache key).
 #: sim-11 (issue 19): revisits as varied as KITTI's (lane offsets, swerves, corner radii,
 #: 3-12.5 m/s), a world that changes between visits (parked cars, bins and bicycles come and go,
 #: traffic, pedestrians), porous foliage and fences that rays pass through, more shrubs and yard
 #: clutter, ground relief. Maps cached for sim-9 (and for sim-10, an intermediate state of the same
 #: change that no report used) do not apply.
 SIM_VERSION = "sim-11"
+
+#: The digest of the code that determines scans and poses (lcdbench.simcheck.sources: every .py
+#: of lcdbench/sim and lcdbench/datasets/sim.py, comments and docstrings left out) as of
+#: SIM_VERSION. Module constants are in no cache key, so tests/test_sim_sources.py fails when the
+#: code changes until SIM_VERSION is bumped (or the scans and poses are shown unchanged) and this
+#: is set to the digest it reports.
+SIM_SOURCE_DIGEST = "491c386107318c28"
 
 #: Root of every random stream of the simulator (world, route, speed, per-frame noise).
 SEED_ROOT = 20180611
