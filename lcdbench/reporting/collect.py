@@ -2,9 +2,11 @@
 
 Runs are grouped by everything that determines them except the noise seed: a table row is a
 descriptor with its parameters, map frame and rotation search (e.g. `mix (untrained)`,
-`mix (world) K=48`) under one matcher with its parameters (`row_label`), and two runs of one row and protocol whose fingerprints differ in anything but
-the seed (other frames, weights, simulator version, ...) are refused with an error naming both
-runs and the field, never averaged.
+`mix (world) K=48`) under one matcher with its parameters (`row_label`), runs of different
+datasets are never in one group (`pool_key`), and two runs of one dataset, row and protocol whose
+fingerprints differ in anything but the seed (other frames, weights, plugin code, simulator
+version, ...) are refused with an error naming both runs and the field, never averaged. Only the
+provenance fields (PROVENANCE_FIELDS) may differ.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import numpy as np
 from ..errors import DataError
 from ..pipeline import fingerprint_diff
 from ..result import RESULT_FILE, Result
+from .stages import CACHED, STAGES, measured_figure, stage_status
 
 log = logging.getLogger(__name__)
 
@@ -45,13 +48,13 @@ def find_runs(paths: list[str | Path]) -> list[Path]:
 
 
 def load_runs(paths: list[str | Path]) -> list[Result]:
-    """Every run found, loaded with its arrays; sorted by descriptor, protocol, seed."""
+    """Every run found, loaded with its arrays; sorted by dataset, descriptor, protocol, seed."""
     runs = []
     for p in find_runs(paths):
         r = Result.load(p)
         r.info["run_dir"] = str(p)
         runs.append(r)
-    runs = sorted(runs, key=lambda r: (row_label(r.info), r.info["protocol"], r.info.get("seed", 0)))
+    runs = sorted(runs, key=lambda r: (*pool_key(r.info), r.info.get("seed", 0)))
     check_poolable(runs)
     return runs
 
@@ -127,19 +130,45 @@ def row_label(info: dict) -> str:
     return f"{descriptor_label(info)} · {matcher_label(info)}"
 
 
+#: Fingerprint fields recorded for provenance only: runs that differ in them are pooled.
+PROVENANCE_FIELDS = ("lcdbench_code", "lcdbench_commit")
+
+
 def _without_seed(info: dict) -> dict:
     fields = info.get("fingerprint_fields") or {"config": info.get("config") or {}}
     fields = json.loads(json.dumps(fields, default=str))
+    for k in PROVENANCE_FIELDS:
+        fields.pop(k, None)
     (fields.get("config") or {}).get("protocol", {}).pop("seed", None)
     fields.get("config", {}).pop("command", None)
     return fields
 
 
+def dataset_of(info: dict) -> str:
+    """A run's dataset spec (`sim`, `kitti:/data/kitti/dataset`, ...); `?` when not recorded."""
+    d = info.get("dataset")
+    return "?" if d is None else str(d)
+
+
+def by_dataset(runs: list[Result]) -> dict[str, list[Result]]:
+    """The runs per dataset spec, datasets in sorted order."""
+    out: dict[str, list[Result]] = {}
+    for r in sorted(runs, key=lambda r: dataset_of(r.info)):
+        out.setdefault(dataset_of(r.info), []).append(r)
+    return out
+
+
+def pool_key(info: dict) -> tuple[str, str, str]:
+    """What runs must share to be averaged in one cell: dataset, row label and protocol."""
+    return dataset_of(info), row_label(info), info["protocol"]
+
+
 def check_poolable(runs: list[Result]) -> None:
-    """DataError when two runs of one row and protocol differ in anything but the seed."""
+    """DataError when two runs of one dataset, row and protocol differ in any fingerprint field
+    but the seed and the provenance fields."""
     first: dict[tuple, Result] = {}
     for r in runs:
-        key = (row_label(r.info), r.info["protocol"])
+        key = pool_key(r.info)
         if key not in first:
             first[key] = r
             continue
@@ -147,8 +176,9 @@ def check_poolable(runs: list[Result]) -> None:
         if a != b:
             diff = fingerprint_diff(a, b)
             raise DataError(
-                f"runs {first[key].info.get('run_dir', '?')} and {r.info.get('run_dir', '?')} ({key[0]}, {key[1]}) "
-                f"differ in {', '.join(diff)}, not only in the seed: refusing to average them"
+                f"runs {first[key].info.get('run_dir', '?')} and {r.info.get('run_dir', '?')} ({key[1]}, {key[2]}, "
+                f"dataset {key[0]}) differ in {', '.join(diff)}, not only in the seed: refusing to average them "
+                "(rerun the stale ones or report them from separate folders)"
             )
 
 
@@ -159,7 +189,9 @@ def _f(x: object) -> float:
 def long_table(runs: list[Result]):
     """One row per run: its row label (as `descriptor`), protocol, seed, dataset, matcher, K, map
     frame and the scalar metrics; `top1_correct` = correct matches / queries with a true match
-    (the strict recall with every match accepted)."""
+    (the strict recall with every match accepted). A stage's figure is NaN where the run did not
+    measure it (its outputs came from a cache, reporting.stages); `stages_cached` names those
+    stages, comma-separated."""
     import pandas as pd
 
     rows = []
@@ -170,25 +202,28 @@ def long_table(runs: list[Result]):
         n_true = m.get("n_true")
         rows.append({
             "descriptor": row_label(r.info), "protocol": r.info["protocol"], "seed": r.info.get("seed", 0),
-            "dataset": r.info.get("dataset"), "matcher": r.info.get("matcher"),
+            "dataset": dataset_of(r.info), "matcher": r.info.get("matcher"),
             "rotations": rotations(r.info), "map_frame": map_frame(r.info),
             "top1_correct": _f(m.get("n_correct")) / n_true if n_true else np.nan,
             "matching_ms_per_frame": _f(t.get("matching_ms_total")) / n_frames,
-            "cut_ms_per_frame": _f(t.get("cut_ms_per_frame")),
-            "query_describe_ms_per_frame": _f(t.get("query_describe_ms_per_frame")),
+            "cut_ms_per_frame": measured_figure(t, "cut_ms_per_frame"),
+            "query_describe_ms_per_frame": measured_figure(t, "query_describe_ms_per_frame"),
             "recall_paper": _f(rec.get("paper")), "recall_strict": _f(rec.get("strict")),
             "roc_auc": _f(m.get("roc_auc")), "max_f1": _f(m.get("max_f1")),
             "average_precision": _f(m.get("average_precision")),
-            "descriptor_ms_per_frame": _f(t.get("descriptor_ms_per_frame")),
-            "mapping_ms_per_frame": _f(t.get("mapping_ms_per_frame")),
+            "descriptor_ms_per_frame": measured_figure(t, "descriptor_ms_per_frame"),
+            "mapping_ms_per_frame": measured_figure(t, "mapping_ms_per_frame"),
             "matching_ms_total": _f(t.get("matching_ms_total")),
+            "stages_cached": ",".join(s for s, _ in STAGES if stage_status(t, s) == CACHED),
         })
     return pd.DataFrame(rows)
 
 
 def aggregate(df):
-    """Mean, sample std (ddof=1; NaN for one seed) and count over seeds per descriptor x protocol."""
-    g = df.groupby(["descriptor", "protocol"], sort=False)[[c for c in METRIC_COLUMNS if c in df]]
+    """Mean, sample std (ddof=1; NaN for one seed) and count over seeds per dataset (when the
+    table has the column) x descriptor x protocol."""
+    keys = [k for k in ("dataset", "descriptor", "protocol") if k in df]
+    g = df.groupby(keys, sort=False, dropna=False)[[c for c in METRIC_COLUMNS if c in df]]
     mean = g.mean().add_suffix("_mean")
     std = g.std(ddof=1).add_suffix("_std")
     n = g.size().rename("n_seeds")

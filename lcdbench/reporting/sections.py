@@ -193,12 +193,16 @@ def ceiling_section(agg, protocols: dict[str, Protocol], ours: str,
 
 def cost_section(df, lay: Layout, level: str = "##") -> list[str]:
     """Per-frame cost of each K from the runs' timings, beside K = 1 (mean over every run of the
-    row, all protocols and seeds), under a heading of `level`."""
+    row, all protocols and seeds, of the figures measured in the run; `cached` where every run
+    of the row took the stage from a cache), under a heading of `level`."""
     if not lay.k_groups:
         return []
 
     def mean(sub, col: str) -> float:
         return float(np.nanmean(sub[col])) if col in sub and sub[col].notna().any() else np.nan
+
+    def cached(sub, stage: str) -> bool:
+        return "stages_cached" in sub and all(stage in str(s).split(",") for s in sub["stages_cached"])
 
     rows = []
     for g in lay.k_groups:
@@ -212,11 +216,17 @@ def cost_section(df, lay: Layout, level: str = "##") -> list[str]:
             describe = mean(sub, "query_describe_ms_per_frame")
             if not np.isfinite(describe):  # runs from before the rotation search: per map described
                 describe = mean(sub, "descriptor_ms_per_frame")
-            total = float(np.nansum([mapping, describe, match]))
-            base = total if label_parts(lb)["k"] == 1 else base
-            rows.append([lb, str(label_parts(lb)["k"]),
-                         *(f"{v:.2f}" if np.isfinite(v) else "n/a" for v in (mapping, cut, describe, match)),
-                         f"{total:.2f}", f"{total / base:.2f}×" if base else "—", str(len(sub))])
+            stages = {"mapping": mapping, "cut": cut, "describe": describe}
+            texts = {s: f"{v:.2f}" if np.isfinite(v) else "cached" if cached(sub, s) else "n/a"
+                     for s, v in stages.items()}
+            if any(texts[s] == "cached" for s in ("mapping", "describe")):
+                total_text, ratio = "n/a (cached stages)", "—"
+            else:
+                total = float(np.nansum([mapping, describe, match]))
+                base = total if label_parts(lb)["k"] == 1 else base
+                total_text, ratio = f"{total:.2f}", f"{total / base:.2f}×" if base else "—"
+            rows.append([lb, str(label_parts(lb)["k"]), texts["mapping"], texts["cut"], texts["describe"],
+                         f"{match:.2f}" if np.isfinite(match) else "n/a", total_text, ratio, str(len(sub))])
     return [f"{level} Cost of rotation search", "",
             "Milliseconds per query frame on the machine above, mean over every run of the row (all protocols and "
             "seeds), from the runs' timings: `mapping` = local map update plus cutting every viewpoint set, as "
