@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import logging
 import os
 import time
 from pathlib import Path
@@ -11,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-distributed = pytest.importorskip("distributed")
+pytest.importorskip("distributed")
 
 import lcdbench.bench as bench  # noqa: E402
 import lcdbench.executors_dask as executors_dask  # noqa: E402
@@ -24,25 +23,6 @@ from lcdbench.protocol import expand_protocols  # noqa: E402
 FRAMES = 30
 GRID_ARGS = ["--descriptors", "sad", "--protocols", "T1_R0.1,T1_R1", "--seeds", "2", "--sequence", "00",
              "--frames", str(FRAMES), "--matcher", "nearest"]
-
-
-@pytest.fixture(scope="module")
-def cluster():
-    """A running 2-worker cluster that the executor connects to by address (like a remote one)."""
-    import dask
-
-    with dask.config.set({"distributed.scheduler.allowed-failures": 3, "logging.distributed": "critical"}):
-        c = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                     dashboard_address=":0", silence_logs=logging.CRITICAL)
-    yield c
-    c.close()
-
-
-@pytest.fixture
-def executor(cluster):
-    ex = DaskExecutor(cluster.scheduler_address)
-    yield ex
-    ex.close()
 
 
 def _cells(out: Path) -> list[bench.Cell]:
@@ -71,19 +51,19 @@ def _assert_same_runs(a: Path, b: Path) -> None:
             np.testing.assert_array_equal(xa[k], xb[k], err_msg=f"{r} {k}")
 
 
-def test_executor_yields_every_outcome_including_errors(executor: DaskExecutor) -> None:
+def test_executor_yields_every_outcome_including_errors(dask_executor: DaskExecutor) -> None:
     def work(x: int) -> int:
         if x == 3:
             raise ValueError("three")
         return x * x
 
-    got = dict(executor.run(work, list(range(6))))
+    got = dict(dask_executor.run(work, list(range(6))))
     assert {k: v for k, v in got.items() if k != 3} == {0: 0, 1: 1, 2: 4, 4: 16, 5: 25}
     assert isinstance(got[3], ValueError) and str(got[3]) == "three"
-    assert list(executor.run(work, [])) == []
+    assert list(dask_executor.run(work, [])) == []
 
 
-def test_tasks_see_this_processes_cache_folder(executor: DaskExecutor, tmp_path: Path,
+def test_tasks_see_this_processes_cache_folder(dask_executor: DaskExecutor, tmp_path: Path,
                                               monkeypatch: pytest.MonkeyPatch) -> None:
     from lcdbench.storage import cache_dir
 
@@ -92,10 +72,10 @@ def test_tasks_see_this_processes_cache_folder(executor: DaskExecutor, tmp_path:
     def where(_: int) -> tuple[str, str]:
         return str(cache_dir()), os.environ.get("LCDBENCH_PROGRESS", "")
 
-    assert {o for _, o in executor.run(where, [0, 1, 2, 3])} == {(str(tmp_path / "shared-cache"), "0")}
+    assert {o for _, o in dask_executor.run(where, [0, 1, 2, 3])} == {(str(tmp_path / "shared-cache"), "0")}
 
 
-def test_task_on_a_killed_worker_runs_again(executor: DaskExecutor, tmp_path: Path) -> None:
+def test_task_on_a_killed_worker_runs_again(dask_executor: DaskExecutor, tmp_path: Path) -> None:
     marker = str(tmp_path / "killed")
 
     def work(x: int) -> tuple[int, int]:
@@ -104,12 +84,12 @@ def test_task_on_a_killed_worker_runs_again(executor: DaskExecutor, tmp_path: Pa
             os._exit(1)  # the worker process dies in the middle of the task
         return x, os.getpid()
 
-    got = dict(executor.run(work, list(range(4))))
+    got = dict(dask_executor.run(work, list(range(4))))
     assert os.path.exists(marker)
     assert sorted(got) == [0, 1, 2, 3] and all(v[0] == k for k, v in got.items())
 
 
-def test_grid_on_dask_matches_local_executor(cluster, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_grid_on_dask_matches_local_executor(dask_cluster, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from click.testing import CliRunner
 
     runner = CliRunner()
@@ -129,17 +109,17 @@ def test_grid_on_dask_matches_local_executor(cluster, tmp_path: Path, monkeypatc
     # Resume on a running cluster: only the cell whose result is gone runs.
     redo = next((tmp_path / "dask").rglob("result.json"))
     redo.unlink()
-    res = runner.invoke(cli, ["bench", *GRID_ARGS, "--scheduler", cluster.scheduler_address, "--out", "dask"])
+    res = runner.invoke(cli, ["bench", *GRID_ARGS, "--scheduler", dask_cluster.scheduler_address, "--out", "dask"])
     assert res.exit_code == 0, res.output
     assert "4 cells: 3 finished before, 1 run now, 0 failed" in res.output
     assert json.loads(redo.read_text())["metrics"]
     _assert_same_runs(tmp_path / "local", tmp_path / "dask")
 
 
-def test_grid_completes_when_a_worker_dies_in_a_cell(executor: DaskExecutor, tmp_path: Path,
+def test_grid_completes_when_a_worker_dies_in_a_cell(dask_executor: DaskExecutor, tmp_path: Path,
                                                      monkeypatch: pytest.MonkeyPatch) -> None:
     ref = tmp_path / "ref"
-    outcome = bench.run_grid(_cells(ref), executor)
+    outcome = bench.run_grid(_cells(ref), dask_executor)
     assert len(outcome.ran) == 4 and not outcome.failed
 
     cells = _cells(tmp_path / "faulty")
@@ -158,14 +138,14 @@ def test_grid_completes_when_a_worker_dies_in_a_cell(executor: DaskExecutor, tmp
         return worker_bench.run_cell(cell)
 
     monkeypatch.setattr(bench, "run_cell", run_cell_dying_once)
-    outcome = bench.run_grid(cells, executor)
+    outcome = bench.run_grid(cells, dask_executor)
     assert os.path.exists(marker)
     assert sorted(outcome.ran) == sorted(c.label for c in cells) and not outcome.failed
     assert not (Path(target) / LOCK_NAME).exists()
     _assert_same_runs(ref, tmp_path / "faulty")
 
 
-def test_two_workers_racing_for_one_cell_compute_it_once(executor: DaskExecutor, tmp_path: Path) -> None:
+def test_two_workers_racing_for_one_cell_compute_it_once(dask_executor: DaskExecutor, tmp_path: Path) -> None:
     cell = _cells(tmp_path / "out")[0]
     counter = str(tmp_path / "computed")
 
@@ -187,7 +167,7 @@ def test_two_workers_racing_for_one_cell_compute_it_once(executor: DaskExecutor,
         finally:
             worker_bench.run = real_run
 
-    outcomes = list(executor.run(counted_run_cell, [cell, cell]))  # the same cell on both workers at once
+    outcomes = list(dask_executor.run(counted_run_cell, [cell, cell]))  # the same cell on both workers at once
     assert [o for _, o in outcomes] == [cell.out_dir, cell.out_dir]
     assert len(Path(counter).read_text().split()) == 1
     assert bench.is_finished(cell)

@@ -4,14 +4,13 @@ on local threads, a worker killed in the middle of a block, `lcdbench score --ex
 from __future__ import annotations
 
 import json
-import logging
 import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-distributed = pytest.importorskip("distributed")
+pytest.importorskip("distributed")
 
 from lcdbench.cli import cli  # noqa: E402
 from lcdbench.executors_dask import DaskExecutor  # noqa: E402
@@ -22,25 +21,6 @@ from lcdbench.matchers.streaming import FeatureRows, MatrixRows, stream_match  #
 from lcdbench.score import ExternalFeatures  # noqa: E402
 
 N = 500
-
-
-@pytest.fixture(scope="module")
-def cluster():
-    """A running 2-worker cluster that the executor connects to by address (like a remote one)."""
-    import dask
-
-    with dask.config.set({"distributed.scheduler.allowed-failures": 3, "logging.distributed": "critical"}):
-        c = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                     dashboard_address=":0", silence_logs=logging.CRITICAL)
-    yield c
-    c.close()
-
-
-@pytest.fixture
-def executor(cluster):
-    ex = DaskExecutor(cluster.scheduler_address)
-    yield ex
-    ex.close()
 
 
 def _problem(seed: int = 0) -> tuple[np.ndarray, MatchGeometry]:
@@ -57,13 +37,13 @@ def _same(a, b) -> None:
 
 @pytest.mark.parametrize("exclusion", [None, 40])
 @pytest.mark.parametrize("make", [lambda: SeqSLAM(), lambda: Nearest({"score": "ratio"})])
-def test_dask_equals_local_threads(executor: DaskExecutor, make, exclusion) -> None:
+def test_dask_equals_local_threads(dask_executor: DaskExecutor, make, exclusion) -> None:
     feats, geometry = _problem()
     src = FeatureRows(ExternalFeatures(), feats, feats, exclusion)
-    _same(stream_match(make(), src, geometry), stream_match(make(), src, geometry, executor=executor))
+    _same(stream_match(make(), src, geometry), stream_match(make(), src, geometry, executor=dask_executor))
 
 
-def test_block_on_a_killed_worker_is_computed_again(executor: DaskExecutor, tmp_path: Path) -> None:
+def test_block_on_a_killed_worker_is_computed_again(dask_executor: DaskExecutor, tmp_path: Path) -> None:
     marker = str(tmp_path / "killed")
     rng = np.random.default_rng(1)
     dist = rng.gamma(2.0, 1.0, (N, N)).astype(np.float32)
@@ -84,12 +64,12 @@ def test_block_on_a_killed_worker_is_computed_again(executor: DaskExecutor, tmp_
             return dying
 
     m = SeqSLAM({"ds": 8, "rwindow": 4, "score": "ratio"})
-    got = stream_match(m, DyingOnce(dist, allowed), None, executor=executor)
+    got = stream_match(m, DyingOnce(dist, allowed), None, executor=dask_executor)
     assert os.path.exists(marker)
     _same(SeqSLAM({"ds": 8, "rwindow": 4, "score": "ratio"}).match(dist, allowed), got)
 
 
-def test_score_on_dask_writes_the_local_result(cluster, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_score_on_dask_writes_the_local_result(dask_cluster, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from click.testing import CliRunner
     from synthetic_route import route
 
@@ -101,7 +81,7 @@ def test_score_on_dask_writes_the_local_result(cluster, tmp_path: Path, monkeypa
     args = ["score", "-f", str(tmp_path / "f.npy"), "-P", str(tmp_path / "p.txt"), "--streaming", "on"]
     runner = CliRunner()
     outs = {}
-    for name, extra in [("local", []), ("cluster", ["--scheduler", cluster.scheduler_address]),
+    for name, extra in [("local", []), ("cluster", ["--scheduler", dask_cluster.scheduler_address]),
                         ("localcluster", ["--executor", "dask", "-j", "2"])]:
         res = runner.invoke(cli, [*args, *extra, "--out", str(tmp_path / name)])
         assert res.exit_code == 0, res.output
