@@ -120,3 +120,30 @@ def test_bad_snapshot_is_data_error(tmp_path):
     r = CliRunner().invoke(cli, ["train", "-d", "2d", "--data", str(bad), "--out", str(tmp_path / "o")])
     assert r.exit_code == 2
     assert "bad.npz" in r.output
+
+
+def test_train_metadata_says_simulated_from_the_dataset_plugin(trained, monkeypatch):
+    _, exp, _ = trained
+    assert json.loads((exp / "2d.json").read_text())["simulated"] is True  # the default dataset, sim
+    import lcdbench.registry as registry
+    from lcdbench.descriptors.bigan.training_run import dataset_is_simulated
+
+    class _Rendered:
+        simulated = True
+
+    real = registry.load
+    monkeypatch.setattr(registry, "load", lambda kind, name: _Rendered if name == "rendered" else real(kind, name))
+    assert dataset_is_simulated("rendered:/some/where") is True
+    assert dataset_is_simulated("kitti:/data/kitti") is False
+    assert dataset_is_simulated("sim:frames=5") is True
+    assert dataset_is_simulated("synthetic") is None  # no such plugin: unknown, not a guess
+
+
+def test_trainable_descriptors_come_from_the_plugin():
+    from lcdbench.cli.train import command
+    from lcdbench.descriptors.bigan.kinds import KINDS, TRAINABLE
+
+    opt = next(p for p in command.params if p.name == "descriptor")
+    assert tuple(opt.type.choices) == TRAINABLE == tuple(KINDS)
+    r = CliRunner().invoke(cli, ["train", "-d", "mix-async", "--epochs", "1"])
+    assert r.exit_code == 2

@@ -51,13 +51,12 @@ from lcdbench.progress import progress
 from lcdbench.storage import atomic_write_bytes
 
 from . import reweight as rw
+from .kinds import KINDS
 from .nets import build_models, to_input
 from .objectives import OBJECTIVES, STEPS, familiarity
 
 log = logging.getLogger(__name__)
 
-#: Which BiGANs each trainable descriptor trains, in update order (3D before 2D, Algorithm 1).
-KINDS = {"2d": ("2d",), "3d": ("3d",), "mix": ("3d", "2d")}
 #: Map input of each BiGAN kind.
 INPUT_OF = {"2d": "top_view", "3d": "voxels"}
 REWEIGHT_MODES = ("sample", "loss", "none")

@@ -1,15 +1,17 @@
-"""`lcdbench train`: BiGAN training (2D, 3D, synchronous Mix)."""
+"""`lcdbench train`: BiGAN training (2D, 3D, synchronous Mix); the run itself is the BiGAN plugin's
+(lcdbench.descriptors.bigan.training_run)."""
 
 from __future__ import annotations
 
 import click
 
 from .. import defaults
+from ..descriptors.bigan.kinds import TRAINABLE
 from ._common import dataset_option
 
 
 @click.command("train")
-@click.option("--descriptor", "-d", required=True, type=click.Choice(["2d", "3d", "mix"]))
+@click.option("--descriptor", "-d", required=True, type=click.Choice(TRAINABLE))
 @dataset_option
 @click.option("--sequences", default=defaults.TRAIN_SEQUENCES, show_default=True, help="Training sequences, e.g. 01-08 or 01,02.")
 @click.option("--epochs", type=int, default=None, help="Epochs (default: the model's).")
@@ -56,100 +58,20 @@ def command(descriptor, dataset, sequences, epochs, device, seed, out, batch_siz
     see the very same maps. After the last epoch the encoder weights (float16) and a metadata
     JSON are written to --out/export and, with --export, to that folder too.
     """
-    import platform
     import shlex
-    import shutil
     import sys
-    import time
-    from dataclasses import asdict
-    from datetime import datetime, timezone
     from pathlib import Path
 
-    import torch
+    from ..descriptors.bigan.training_run import run_training
 
-    from .. import __version__
-    from ..descriptors.bigan.data import (
-        load_heldout_set, load_training_set, load_training_snapshot, parse_sequences, save_training_set,
+    given = {"epochs": epochs, "batch_size": batch_size, "reweight": reweight, "objective": objective, "lr": lr,
+             "d_lr": d_lr, "lr_schedule": lr_schedule, "lr_final": lr_final, "grad_clip": grad_clip, "w_cap": w_cap,
+             "cycle_weight": cycle_weight, "latent_cycle_weight": latent_cycle_weight, "gen_updates": gen_updates,
+             "width": width, "d_floor": d_floor, "temperature": temperature, "ess_min": ess_min}
+    run_training(
+        descriptor, dataset, sequences, out or Path(defaults.RESULTS_DIR) / "train" / descriptor,
+        seed=seed, config={k: v for k, v in given.items() if v is not None}, device=device,
+        max_samples=max_samples, augment=not no_augment, heldout_sequence=heldout_sequence, threads=threads,
+        data_file=data_file, export_dir=export_dir, command="lcdbench " + shlex.join(sys.argv[1:]),
+        say=lambda line: click.echo(line, err=True),
     )
-    from ..descriptors.bigan.heldout import heldout_quality
-    from ..descriptors.bigan.nets import n_params
-    from ..descriptors.bigan.training import CURVES_CSV, CURVES_PNG, Trainer, TrainConfig
-    from ..descriptors.bigan.weights import export_weights
-
-    if threads:
-        torch.set_num_threads(threads)
-    t_start = time.perf_counter()
-    cfg_kwargs = {"descriptor": descriptor, "seed": seed}
-    if epochs is not None:
-        cfg_kwargs["epochs"] = epochs
-    if batch_size is not None:
-        cfg_kwargs["batch_size"] = batch_size
-    given = {"reweight": reweight, "objective": objective, "lr": lr, "d_lr": d_lr, "lr_schedule": lr_schedule,
-             "lr_final": lr_final, "grad_clip": grad_clip, "w_cap": w_cap, "cycle_weight": cycle_weight,
-             "latent_cycle_weight": latent_cycle_weight, "gen_updates": gen_updates, "width": width,
-             "d_floor": d_floor, "temperature": temperature, "ess_min": ess_min}
-    cfg_kwargs.update({k: v for k, v in given.items() if v is not None})
-    cfg = TrainConfig(**cfg_kwargs)
-    out_dir = Path(out or Path(defaults.RESULTS_DIR) / "train" / descriptor)
-    if data_file:
-        data = load_training_snapshot(data_file)
-        dataset, seqs = data.info.get("dataset", dataset), list(data.info.get("sequences", []))
-    else:
-        seqs = parse_sequences(sequences)
-        data = load_training_set(dataset, seqs, seed=seed, augment=not no_augment, max_samples=max_samples)
-        save_training_set(data, out_dir / "train_data.npz")
-    t_data = time.perf_counter() - t_start
-    click.echo(f"training data: {len(data)} samples from {dataset} {','.join(seqs)} (hash {data.data_hash}), "
-               f"{t_data:.0f} s", err=True)
-    heldout = load_heldout_set(dataset, heldout_sequence) if heldout_sequence else None
-    trainer = Trainer(cfg, data, out_dir, device=device, heldout=heldout)
-    if trainer.resumed_from is not None:
-        click.echo(f"resuming from {out_dir / 'checkpoint.pt'} at epoch {trainer.resumed_from}", err=True)
-    trainer.fit()
-    trainer.write_curves()
-    final = trainer.history[-1] if trainer.history else {}
-    meta = {
-        "descriptor": descriptor,
-        "command": "lcdbench " + shlex.join(sys.argv[1:]),
-        "seed": seed,
-        "epochs": trainer.epoch,
-        "config": asdict(cfg),
-        "objective": {
-            "ali": "the authors' ALI recipe: least squares, joint + marginal discriminators, L1 cycle losses",
-            "bce": "BiGAN (PAPER.md eq.); D: BCE; En+De: standard non-saturating form",
-        }[cfg.objective],
-        "parameters": {
-            k: {"encoder": n_params(m.encoder), "decoder": n_params(m.decoder),
-                "discriminators": sum(n_params(d) for d in m.discriminators())}
-            for k, m in trainer.models.items()
-        },
-        "training_data": {"hash": data.data_hash, **data.info},
-        "final_losses": final,
-        "training_wall_s": round(trainer.wall_s, 1),
-        "data_extraction_s": round(t_data, 1),
-        "device": str(trainer.device),
-        "torch_threads": torch.get_num_threads(),
-        "lcdbench_version": __version__,
-        "torch_version": torch.__version__,
-        "python": platform.python_version(),
-        "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "simulated": dataset.split(":")[0] == "sim",
-    }
-    if heldout is not None:
-        meta["heldout"] = {
-            k: {**heldout_quality(k, m.encoder, m.decoder, heldout.array(k), data.array(k)), **heldout.info}
-            for k, m in trainer.models.items()
-        }
-        for m in trainer.models.values():
-            m.train()
-        meta["n_maps"] = len(data)
-        click.echo(f"held-out quality on {heldout_sequence}: " + "; ".join(
-            f"{k}: " + ", ".join(f"{key} {v:.3f}" for key, v in q.items() if isinstance(v, float)) for k, q in meta["heldout"].items()
-        ), err=True)
-    targets = [out_dir / "export"] + ([Path(export_dir)] if export_dir else [])
-    for target in targets:
-        pt, js = export_weights(trainer, target, meta)
-        for name in (CURVES_CSV, CURVES_PNG):
-            if target != out_dir:
-                shutil.copyfile(out_dir / name, target / f"{descriptor}_{name}")
-        click.echo(f"wrote {pt} ({pt.stat().st_size / 1e6:.2f} MB) and {js}", err=True)
