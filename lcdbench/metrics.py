@@ -4,7 +4,7 @@ Inputs, one entry per query: `score` (higher = more confident; the query's match
 when score >= threshold), `correct` (the predicted reference lies within d_thresh of the
 query's true position) and `has_true_match` (some candidate reference does).
 
-Two recall conventions (DESIGN.md), with the same precision TP / (TP + FP), TP = accepted
+Two recall conventions (docs/design.md), with the same precision TP / (TP + FP), TP = accepted
 correct matches, FP = accepted wrong ones:
 
 - `paper` (Yin et al.): the positives are the correct matches; a false negative is a correct

@@ -1,4 +1,4 @@
-"""The paper's own numbers (Yin et al. 2018, PAPER.md): KITTI on a Titan X, for comparison only."""
+"""The paper's own numbers (Yin et al. 2018, Tables I, III): KITTI on a Titan X, for comparison only."""
 
 from __future__ import annotations
 

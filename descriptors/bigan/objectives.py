@@ -1,6 +1,6 @@
 """The two BiGAN training objectives, one update of one BiGAN on one batch each.
 
-`ali` (default) follows the authors' public ALI code (PAPER.md, "Known public details"):
+`ali` (default) follows the authors' public ALI code (Topological-SLAM/ALI-Seq, ali.py):
 least-squares adversarial losses (targets 1 for data pairs, 0 for generated pairs); the joint
 discriminator D(x, z) plus the marginal discriminators D_X(x) and D_Z(z); an L1 cycle loss
 lambda * (|x - De(En(x))| + |z - En(De(z))|) (here two weights: `cycle_weight` on the map term,
@@ -11,7 +11,7 @@ and the cycle term. The authors run the joint term 4 times and the marginal and 
 once, as separate updates; summing them into one update, repeated `gen_updates` times, is our
 choice for a CPU budget (stated in the weights README).
 
-`bce` is the first objective of this project (PAPER.md's eq.: D on binary cross entropy,
+`bce` is the first objective of this project (the paper's BiGAN: D on binary cross entropy,
 En + De on the non-saturating form, joint D only), kept for comparison.
 
 `weights` (optional, (n,) mean 1) are Algorithm 1's per-sample weights: they scale every term

@@ -38,7 +38,7 @@ class SeqSpec:
 
 
 #: The sequences "00".."10" (01-08 training, 00, 09, 10 testing, as in the paper). The test
-#: lengths (2000 frames in all) keep the default `lcdbench run` within DESIGN.md's 3 minutes;
+#: lengths (2000 frames in all) keep the default `lcdbench run` within 3 minutes (docs/design.md);
 #: 08 is longer than the other training sequences so that its opposite-direction revisit fits.
 SEQUENCES: dict[str, SeqSpec] = {
     "00": SeqSpec(1000, "same"),

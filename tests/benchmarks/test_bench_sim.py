@@ -1,4 +1,4 @@
-"""Simulator benchmarks: ms per simulated HDL-64E scan (target <= 30 ms, DESIGN.md), the same
+"""Simulator benchmarks: ms per simulated HDL-64E scan (target <= 30 ms, docs/design.md), the same
 after a numpy matmul (as in a mapping loop), the ray cast alone, and the world build."""
 
 from __future__ import annotations
