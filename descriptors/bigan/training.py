@@ -2,7 +2,7 @@
 
 The objective of each update is in objectives.py: `ali` (default, the authors' recipe:
 least-squares losses, joint + marginal discriminators, L1 cycle loss weighted `cycle_weight`)
-or `bce` (the plain BiGAN of PAPER.md's equation). Adam, beta1 0.5: En + De at lr 1e-3 (the
+or `bce` (the plain BiGAN of the paper's equation). Adam, beta1 0.5: En + De at lr 1e-3 (the
 authors use 2e-4; on this data and CPU budget 2e-4 learnt 3-4x slower in a probe, see the
 weights README), the discriminators at `d_lr` 2e-4. Stabilisers (10-epoch runs at one lr 1e-3
 blew up in single epochs: 3D D loss 0.2 -> 102 at epoch 5, mix 0.2 -> 572 at epoch 8):

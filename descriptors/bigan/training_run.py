@@ -14,7 +14,7 @@ log = logging.getLogger(__name__)
 #: What each objective is, in the exported metadata.
 OBJECTIVE_NOTES = {
     "ali": "the authors' ALI recipe: least squares, joint + marginal discriminators, L1 cycle losses",
-    "bce": "BiGAN (PAPER.md eq.); D: BCE; En+De: standard non-saturating form",
+    "bce": "BiGAN (the paper's eq.); D: BCE; En+De: standard non-saturating form",
 }
 
 
