@@ -3,9 +3,9 @@
 Two phases: first every map set the grid needs is computed into the cache, one pass per
 sequence for all viewpoint sets at once; then the cells (features, matching, metrics) run. A cell
 is finished when its result.json exists, loads, and records the fingerprint this cell wants now
-(pipeline.fingerprint_fields: config, weights hashes, sequence identities, version). A cell
-whose stored fingerprint differs is *stale* (other frames, retrained weights, another simulator
-version, ...): it is rerun into a folder of its own, `<folder>__fp<first 8 digits of the
+(runconfig.fingerprint_fields: config, weights hashes, plugin code, sequence identities,
+version). A cell whose stored fingerprint differs is *stale* (other frames, retrained weights, an
+edited plugin, another simulator version, ...): it is rerun into a folder of its own, `<folder>__fp<first 8 digits of the
 fingerprint>`, so the old result is kept (with `replace_stale`, in place instead), and the
 bench says which cells were stale and why. Failed cells are listed with their reasons in
 `bench_failures.json` in the results folder.
@@ -25,7 +25,9 @@ from .errors import ConfigError, DataError, LcdError
 from .executors import Executor
 from .locks import claim
 from .maps import MAP_INPUTS, MapSpec
-from .pipeline import RunConfig, default_run_dir, fingerprint, fingerprint_diff, fingerprint_fields, run, run_name
+from .runconfig import (RunConfig, default_run_dir, effective_rotations, fingerprint, fingerprint_diff,
+                        fingerprint_fields, run_name)
+from .pipeline import open_sequence, run, run_label
 from .protocol import Protocol
 from .result import Result
 from .threads import one_blas_thread
@@ -43,7 +45,7 @@ class Cell:
     matcher: str
     out_dir: str
     sequences: tuple[str, ...] = ()
-    frames: int | None = None
+    frames: int | str | None = None
     command: str | None = None
     descriptor_conf: tuple[tuple[str, Any], ...] = ()
     matcher_conf: tuple[tuple[str, Any], ...] = ()
@@ -71,7 +73,7 @@ class MapTask:
 
     dataset: str
     sequence: str
-    frames: int | None
+    frames: int | str | None
     spec: MapSpec
     protocols: tuple[Protocol, ...]
     mapper_conf: tuple[tuple[str, Any], ...] = ()
@@ -110,7 +112,7 @@ def expand_descriptors(spec: str) -> list[str]:
 def grid(
     descriptors: list[str], protocols: list[Protocol], seeds: int, out: str | Path,
     dataset: str = defaults.DATASET, matcher: str | list[str] = defaults.MATCHER,
-    sequences: tuple[str, ...] = (), frames: int | None = None, command: str | None = None,
+    sequences: tuple[str, ...] = (), frames: int | str | None = None, command: str | None = None,
     descriptor_conf: dict[str, Any] | None = None, matcher_conf: dict[str, Any] | None = None,
     rotations: int | list[int] = defaults.ROTATIONS, map_frames: str | list[str] = defaults.MAP_FRAME,
 ) -> list[Cell]:
@@ -118,8 +120,6 @@ def grid(
     frame) with its run folder under `out/<dataset>/`, named as `lcdbench run` names it.
     Protocols without noise (nothing for a seed to change) get one seed; a rotation-invariant
     descriptor searches no rotations, so its cells for every K are the K = 1 cell (listed once)."""
-    from .pipeline import effective_rotations
-
     ks = [rotations] if isinstance(rotations, int) else list(rotations)
     frames_of_map = [map_frames] if isinstance(map_frames, str) else list(map_frames)
     if seeds < 1:
@@ -190,12 +190,9 @@ def map_tasks(cells: list[Cell]) -> list[MapTask]:
 
 def run_map_task(task: MapTask) -> str:
     """Compute and cache every viewpoint set of one sequence in one pass."""
-    from .frames import HeadSequence, pose_xy_yaw
+    from .frames import pose_xy_yaw
     from .mapping.build import extract_view_maps
-
-    seq = registry.create_dataset(task.dataset).open(task.sequence)
-    if task.frames is not None:
-        seq = HeadSequence(seq, task.frames)
+    seq = open_sequence(registry.create_dataset(task.dataset), task.sequence, task.frames)
     xy_yaw = pose_xy_yaw(seq.poses)
     viewpoints = {"ref": xy_yaw}
     rotations: dict[str, set[int]] = {}
@@ -220,7 +217,8 @@ def run_cell(cell: Cell) -> str:
         if not mine:
             log.info("cell %s was finished by another worker", cell.label)
             return cell.out_dir
-        run(cell.config(), cell.out_dir, command=cell.command)
+        with run_label(cell.label):
+            run(cell.config(), cell.out_dir, command=cell.command)
     return cell.out_dir
 
 

@@ -5,10 +5,11 @@
 
 from __future__ import annotations
 
-import functools
+import contextlib
+import contextvars
 import logging
-import re
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,12 +19,13 @@ import numpy as np
 from . import defaults, registry
 from .descriptor import Descriptor
 from .errors import ConfigError
-from .hashing import digest
 from .frames import HeadSequence, Sequence, dropped_points, pose_xy_yaw
 from .maps import MapBatch
 from .matcher import MatchGeometry
 from .protocol import Protocol
 from .result import Result
+from .runconfig import (ResolvedRun, RunConfig, check_rotations, dataset_tag, default_run_dir,  # noqa: F401
+                        effective_rotations, fingerprint, fingerprint_diff, fingerprint_fields, resolve, run_name)
 from .threads import one_blas_thread
 
 log = logging.getLogger(__name__)
@@ -34,135 +36,9 @@ DESCRIBE_BATCH = 512
 SCAN_BATCH = 32
 
 
-@dataclass
-class RunConfig:
-    """Everything that determines a run; written resolved into result.json."""
-
-    descriptor: str
-    protocol: Protocol
-    dataset: str = defaults.DATASET
-    sequences: tuple[str, ...] = ()
-    matcher: str = defaults.MATCHER
-    descriptor_conf: dict[str, Any] = field(default_factory=dict)
-    matcher_conf: dict[str, Any] = field(default_factory=dict)
-    mapper_conf: dict[str, Any] = field(default_factory=dict)
-    frames: int | None = None
-    rotations: int = defaults.ROTATIONS
-
-    def resolved_sequences(self) -> tuple[str, ...]:
-        """The sequences to run: the given ones, else the dataset's own defaults (a folder or a
-        bag: all of its sequences), else the protocol's test sequences."""
-        return tuple(self.sequences) or _dataset_default_sequences(self.dataset) or tuple(self.protocol.test_sequences)
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain-data form."""
-        d = asdict(self)
-        d["protocol"] = self.protocol.to_dict()
-        d["sequences"] = list(self.resolved_sequences())
-        return d
-
-
-def dataset_tag(spec: str) -> str:
-    """A folder-safe tag of a dataset spec: `sim`, `kitti-dataset`, ..."""
-    name, _, arg = spec.partition(":")
-    path, sep, opts = arg.partition(",")  # folder:PATH,KEY=VALUE...: the options name the tag too
-    tail = Path(path).name + (f"-{opts}" if sep else "") if arg else ""
-    return re.sub(r"[^A-Za-z0-9._-]+", "-", f"{name}-{tail}" if tail else name)
-
-
-def run_name(descriptor: str, protocol: Protocol, matcher: str = defaults.MATCHER,
-             rotations: int = defaults.ROTATIONS, frame: str = defaults.MAP_FRAME) -> str:
-    """The run folder name; it encodes what varies across a grid (hloc-style): `__rot<K>` for a
-    rotation search (K > 1), `__<frame>` for a map frame other than the default."""
-    name = f"{descriptor}__{protocol.name}__{matcher}__seed{protocol.seed}"
-    if rotations != defaults.ROTATIONS:
-        name += f"__rot{rotations}"
-    if frame != defaults.MAP_FRAME:
-        name += f"__{frame}"
-    return name
-
-
-def check_rotations(rotations: Any) -> int:
-    """K of a rotation search, checked (an integer >= 1)."""
-    if isinstance(rotations, bool) or not isinstance(rotations, (int, np.integer)) or rotations < 1:
-        raise ConfigError(f"rotations must be an integer >= 1, got {rotations!r}")
-    return int(rotations)
-
-
-def effective_rotations(descriptor: str | type[Descriptor] | Descriptor, rotations: int) -> int:
-    """The K a run of this descriptor searches: 1 for a rotation-invariant one."""
-    cls = registry.load("descriptor", descriptor) if isinstance(descriptor, str) else descriptor
-    return 1 if getattr(cls, "rotation_invariant", False) else check_rotations(rotations)
-
-
 def map_frame_of(config: RunConfig) -> str:
     """The resolved map frame of a run (mapper option `frame`)."""
-    from .mapping.build import map_frame
-
-    return map_frame(config.mapper_conf)
-
-
-def default_run_dir(config: RunConfig, root: str | Path = defaults.RESULTS_DIR) -> Path:
-    """results/<dataset>/<descriptor>__<protocol>__<matcher>__seed<k>[__rot<K>][__world][__<conf
-    digest>]: runs with non-default parameters get their own folder, named by a digest of those
-    parameters (the map frame and the effective rotation count are named in full instead)."""
-    name = run_name(config.descriptor, config.protocol, config.matcher,
-                    effective_rotations(config.descriptor, config.rotations), map_frame_of(config))
-    mapper = {k: v for k, v in config.mapper_conf.items() if k != "frame"}
-    overrides = {k: v for k, v in (("descriptor", config.descriptor_conf), ("matcher", config.matcher_conf),
-                                   ("mapper", mapper), ("frames", config.frames)) if v}
-    if overrides or config.sequences:
-        name += "__" + digest({**overrides, "sequences": list(config.sequences)}, 8)
-    return Path(root) / dataset_tag(config.dataset) / name
-
-
-def fingerprint_fields(config: RunConfig, descriptor: Descriptor | None = None, matcher: Any = None) -> dict[str, Any]:
-    """Everything that determines a run's numbers (issue 15): the resolved config, the plugins'
-    parameter hashes (weights hashes included), the identity of every sequence, the lcdbench
-    version. Two runs with equal fields give the same numbers. Sequence identities are looked up
-    once per process (a bench asks for them for every cell)."""
-    from . import __version__
-
-    descriptor = descriptor or registry.create("descriptor", config.descriptor, config.descriptor_conf)
-    matcher = matcher or registry.create("matcher", config.matcher, config.matcher_conf)
-    cfg = config.to_dict()
-    # the K actually searched (1 for a rotation-invariant descriptor); keys added later enter
-    # only when not at their default, so earlier runs keep their fingerprint
-    cfg["rotations"] = effective_rotations(descriptor, config.rotations)
-    if cfg["rotations"] == defaults.ROTATIONS:
-        del cfg["rotations"]
-    return {
-        "config": cfg,
-        "descriptor": descriptor.param_hash(),
-        "matcher": matcher.param_hash(),
-        "sequence_identities": {s: _sequence_identity(config.dataset, s) for s in config.resolved_sequences()},
-        "lcdbench_version": __version__,
-    }
-
-
-def fingerprint(fields: dict[str, Any]) -> str:
-    """Digest of fingerprint_fields."""
-    return digest(fields, 16)
-
-
-def fingerprint_diff(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
-    """The fingerprint fields in which `a` and `b` differ, `config` broken down into
-    `config.<key>` (e.g. ['descriptor', 'config.frames'])."""
-    diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
-    ca, cb = a.get("config"), b.get("config")
-    if "config" in diff and isinstance(ca, dict) and isinstance(cb, dict):
-        diff = [k for k in diff if k != "config"] + [
-            f"config.{k}" for k in sorted(set(ca) | set(cb)) if ca.get(k) != cb.get(k)
-        ]
-    return diff
-
-
-@functools.lru_cache(maxsize=None)
-def _dataset_default_sequences(spec: str) -> tuple[str, ...]:
-    # only datasets that define default_sequences (folder, rosbag) are opened for it
-    if not hasattr(registry.load("dataset", spec.partition(":")[0]), "default_sequences"):
-        return ()
-    return tuple(registry.create_dataset(spec).default_sequences() or ())
+    return config.map_frame
 
 
 def _dataset_notes(seq: Sequence) -> dict[str, Any]:
@@ -174,11 +50,6 @@ def _dataset_notes(seq: Sequence) -> dict[str, Any]:
             return dict(notes)
         seq = getattr(seq, "base", None)
     return {}
-
-
-@functools.lru_cache(maxsize=None)
-def _sequence_identity(dataset: str, sequence: str) -> str:
-    return registry.create_dataset(dataset).open(sequence).identity()
 
 
 def describe_all(descriptor: Descriptor, maps: MapBatch) -> np.ndarray:
@@ -204,13 +75,21 @@ class _SequenceOutcome:
     dropped_points: int = 0
     cut_s: float = 0.0
     query_describe_s: float = 0.0
+    features_from_cache: bool = False
+    compile_s: dict[str, float] = field(default_factory=dict)
+    cache_fill: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
 class SequenceDistances:
     """One sequence of a run up to the distance matrix: what every matcher needs.
     With a rotation search, `rotation_argmin` (n_query, n_ref) holds the heading index k that
-    gave each distance."""
+    gave each distance.
+
+    Stage seconds (`scan_s`, `mapping_s`, `cut_s`, `describe_s`) are what this process spent;
+    a stage it did not run (maps or features from the cache) is NaN, and `cache_fill` keeps the
+    figures of the pass that filled the map cache. `compile_s` holds the first-call warm-ups
+    (JIT compilation) kept out of the stage figures."""
 
     seq_id: str
     n_frames: int
@@ -234,13 +113,42 @@ class SequenceDistances:
     #: Set (a `lcdbench.matchers.streaming.RowSource`): the distances are served by blocks of
     #: query rows to the streaming matcher path; `dist` and `allowed` are then unused.
     stream: Any = None
+    features_from_cache: bool = False
+    compile_s: dict[str, float] = field(default_factory=dict)
+    cache_fill: dict[str, float] = field(default_factory=dict)
+
+
+def _feature_metas(seq: Sequence, descriptor: Descriptor, viewpoints: dict[str, np.ndarray],
+                   sets: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The feature cache entry of every viewpoint set (empty when the cache is off)."""
+    from . import feature_cache
+    from .frames import hash_arrays
+    from .hashing import digest
+    from .provenance import plugin_code
+
+    if not feature_cache.enabled():
+        return {}
+    code, phash = plugin_code(type(descriptor)), descriptor.param_hash()
+    if code.startswith("unhashable:"):
+        return {}
+    needs_scan = "scan" in descriptor.inputs
+    ident = seq.identity() if needs_scan else ""
+    out = {}
+    for name, vp in viewpoints.items():
+        key = {"maps": sets[name].key if name in sets else None,
+               "scan": {"sequence": ident, "viewpoints": hash_arrays(np.asarray(vp, np.float64))} if needs_scan else None}
+        out[name] = feature_cache.entry_meta(digest(key, 32), code, phash)
+    return out
 
 
 def _describe_sets(seq: Sequence, descriptor: Descriptor, viewpoints: dict[str, np.ndarray], sets: dict[str, Any],
-                   mapper_conf: dict[str, Any] | None) -> tuple[dict[str, np.ndarray], dict[str, float], float]:
+                   mapper_conf: dict[str, Any] | None) -> tuple[dict[str, np.ndarray], dict[str, float], float, bool, float]:
     """Features of every named set (map sets from `sets`; for the `scan` input, the viewpoints
-    in the map frame), each scan read once for all sets; also the describe seconds per set and
-    the seconds spent turning scans into viewpoint frames."""
+    in the map frame), each scan read once for all sets, each set read from the feature cache
+    when it is there; also the describe seconds per set (0 for cached sets), the seconds spent
+    turning scans into viewpoint frames, whether every set came from the cache, and the
+    seconds of the first-call warm-up (one frame described before the timed pass)."""
+    from . import feature_cache
     from .mapping.build import mapper_conf_for, scan_batch
 
     n = len(seq)
@@ -248,31 +156,54 @@ def _describe_sets(seq: Sequence, descriptor: Descriptor, viewpoints: dict[str, 
     res = mapper_conf_for(spec, mapper_conf)["resolution_m"]
     needs_scan = "scan" in descriptor.inputs
     step = SCAN_BATCH if needs_scan else DESCRIBE_BATCH
-    parts: dict[str, list[np.ndarray]] = {name: [] for name in viewpoints}
+    metas = _feature_metas(seq, descriptor, viewpoints, sets)
+    feats: dict[str, np.ndarray] = {}
+    for name, meta in metas.items():
+        hit = feature_cache.load(meta, n)
+        if hit is not None:
+            feats[name] = hit
+    todo = [name for name in viewpoints if name not in feats]
     spent = dict.fromkeys(viewpoints, 0.0)
-    scan_cost = 0.0
-    for a in range(0, n, step):
+    scan_cost = warm_s = 0.0
+    parts: dict[str, list[np.ndarray]] = {name: [] for name in todo}
+
+    def batch_of(name: str, a: int, b: int, scans: dict[str, MapBatch]) -> MapBatch:
+        batch = sets[name].batch(descriptor.inputs, spec, res, slice(a, b)) if name in sets else MapBatch()
+        if needs_scan:
+            batch.scan, batch.scan_offsets = scans[name].scan, scans[name].scan_offsets
+        return batch
+
+    for a in range(0, n if todo else 0, step):
         b = min(n, a + step)
         scans = {}
         if needs_scan:
-            scans, cost = scan_batch(seq, range(a, b), viewpoints)
+            scans, cost = scan_batch(seq, range(a, b), {k: viewpoints[k] for k in todo})
             scan_cost += cost
-        for name in viewpoints:
-            batch = sets[name].batch(descriptor.inputs, spec, res, slice(a, b)) if name in sets else MapBatch()
+        if a == 0:  # compile kernels / initialise models outside the timed describe
+            t0 = time.perf_counter()
+            one = sets[todo[0]].batch(descriptor.inputs, spec, res, slice(0, 1)) if todo[0] in sets else MapBatch()
             if needs_scan:
-                batch.scan, batch.scan_offsets = scans[name].scan, scans[name].scan_offsets
+                s0 = scans[todo[0]].frame_scan(0)
+                one.scan, one.scan_offsets = s0, np.array([0, len(s0)], np.int64)
+            descriptor.describe(one)
+            warm_s = time.perf_counter() - t0
+        for name in todo:
+            batch = batch_of(name, a, b, scans)
             t0 = time.perf_counter()
             parts[name].append(descriptor.describe(batch))
             spent[name] += time.perf_counter() - t0
-    feats = {name: np.concatenate(p) if p else np.zeros((0, 0), np.float32) for name, p in parts.items()}
-    return feats, spent, scan_cost
+    for name in todo:
+        feats[name] = np.concatenate(parts[name]) if parts[name] else np.zeros((0, 0), np.float32)
+        if name in metas and len(feats[name]) == n:
+            feature_cache.save(metas[name], feats[name])
+    return {name: feats[name] for name in viewpoints}, spent, scan_cost, not todo, warm_s
 
 
 def sequence_distances(
     seq: Sequence, protocol: Protocol, descriptor: Descriptor, mapper_conf: dict[str, Any] | None = None,
     rotations: int = defaults.ROTATIONS, stream: bool = False,
 ) -> SequenceDistances:
-    """Maps (cached), features and the query x reference distance matrix of one sequence.
+    """Maps (cached), features (cached) and the query x reference distance matrix of one sequence.
 
     With rotations = K > 1 (and a descriptor that is not rotation invariant) the queries are
     described at their K headings (+ 2 pi k / K, cut in the mapping pass) and the distance is
@@ -301,32 +232,50 @@ def sequence_distances(
         with one_blas_thread():
             sets = extract_view_maps(seq, viewpoints, descriptor.map_spec, map_inputs, mapper_conf or None,
                                      rotations={qname: K} if K > 1 else None)
-    # The pass that built the maps recorded its cost (scan reading apart), also for cached maps.
-    def most(key: str, default: float = 0.0) -> float:
-        return max([float(m.timing.get(key, np.nan)) for m in sets.values()] or [default])
+
+    def most(key: str, default: float = 0.0, built: bool = True) -> float:
+        vals = [float(m.timing.get(key, np.nan)) for m in sets.values() if m.from_cache != built]
+        return max(vals or [default])
 
     from_cache = bool(sets) and all(m.from_cache for m in sets.values())  # no maps (scan input only): False
-    mapping_s, scan_s, cut_s = most("mapping_s"), most("scan_s"), most("cut_s")
-    sets_in_pass = int(most("sets_in_pass", 0))
+    built_here = bool(sets) and not from_cache
+    nan = float("nan")
+    mapping_s = most("mapping_s") if built_here else (nan if sets else 0.0)
+    scan_s = most("scan_s") if built_here else (nan if sets else 0.0)
+    cut_s = most("cut_s") if built_here else (nan if sets else 0.0)
+    compile_s = {"mapping": most("compile_s")} if built_here else {}
+    cache_fill = {}
+    if from_cache:  # the figures of the pass that filled the cache, labelled as such
+        cache_fill = {k: most(k, nan, built=False) for k in ("scan_s", "mapping_s", "cut_s")}
+        cache_fill["frames"] = most("frames", nan, built=False)
+    sets_in_pass = int(max([int(m.timing.get("sets_in_pass", 0) or 0) for m in sets.values()] or [0]))
     dropped = int(max([int(m.timing.get("dropped_points", 0) or 0) for m in sets.values()] or [0]))
 
     timed = TimedSequence(seq)
-    feats, spent, scan_cost = _describe_sets(timed, descriptor, all_vps, sets, mapper_conf or None)
-    if "scan" in descriptor.inputs:
-        scan_s += timed.read_s
-        mapping_s += scan_cost
+    feats, spent, scan_cost, feats_cached, warm_s = _describe_sets(timed, descriptor, all_vps, sets, mapper_conf or None)
+    if "scan" in descriptor.inputs and not feats_cached:
+        scan_s = (0.0 if np.isnan(scan_s) else scan_s) + timed.read_s
+        mapping_s = (0.0 if np.isnan(mapping_s) else mapping_s) + scan_cost
         dropped = max(dropped, dropped_points(seq))
-    describe_s = sum(spent.values())
-    query_describe_s = sum(spent[k] for k in qkeys)
+    describe_s = nan if feats_cached else sum(spent.values())
+    query_describe_s = nan if feats_cached else sum(spent[k] for k in qkeys)
     n_described = sum(len(f) for f in feats.values())
+    if warm_s:
+        compile_s["describe"] = warm_s
 
+    if len(feats["ref"]):  # the distance's kernels compile on a one-row call, outside the timing
+        t0 = time.perf_counter()
+        if K == 1:
+            descriptor.distance(feats[qname][:1], feats["ref"][:1])
+        else:
+            descriptor.rotation_distance(np.stack([feats[k][:1] for k in qkeys]), feats["ref"][:1])
+        compile_s["distance"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     argmin = source = None
     if K == 1 and stream:
         from .matchers.streaming import FeatureRows
 
-        source = FeatureRows(descriptor, feats[qname], feats["ref"],
-                             protocol.exclusion_frames if protocol.mode == "revisit" else None)
+        source = FeatureRows(descriptor, feats[qname], feats["ref"], protocol.exclusion)
         dist = np.zeros((0, 0), np.float32)
     elif K == 1:
         dist = descriptor.distance(feats[qname], feats["ref"])
@@ -338,16 +287,33 @@ def sequence_distances(
     return SequenceDistances(
         seq.id, len(seq), xy_yaw, query_vp, dist, None if source is not None else protocol.candidates(len(seq)),
         geometry, scan_s, sets_in_pass, mapping_s, describe_s, n_described, distance_s, from_cache, dropped,
-        K, argmin, cut_s, query_describe_s, source,
+        K, argmin, cut_s, query_describe_s, source, feats_cached, compile_s, cache_fill,
     )
 
 
+#: The label of the run in progress (a bench cell's), prefixed to its warnings.
+_RUN_LABEL: contextvars.ContextVar[str] = contextvars.ContextVar("lcdbench_run_label", default="")
+
+
+@contextlib.contextmanager
+def run_label(label: str) -> Iterator[None]:
+    """Name the runs started inside the block in their warnings (`bench` names its cells)."""
+    token = _RUN_LABEL.set(label)
+    try:
+        yield
+    finally:
+        _RUN_LABEL.reset(token)
+
+
 def _metrics(where: str, protocol: Protocol, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
-    """lcd_metrics, its warnings turned into one log line each, naming the sequence and saying
-    when a revisit stretch has no loop at all."""
+    """lcd_metrics, its warnings turned into one log line each, naming the run (in a bench) and
+    the sequence and saying when a revisit stretch has no loop at all."""
     import warnings
 
     from .metrics import lcd_metrics
+
+    if _RUN_LABEL.get():
+        where = f"{_RUN_LABEL.get()}: {where}"
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -404,96 +370,189 @@ def _matched_rotation(sd: SequenceDistances, pred_ref: np.ndarray) -> np.ndarray
     return sd.rotation_argmin[np.arange(n), ref].astype(np.int64)
 
 
-def _run_sequence(
-    seq: Sequence, config: RunConfig, descriptor: Descriptor, matcher: Any
-) -> _SequenceOutcome:
+def check_measurable(seq_id: str, n: int, xy: np.ndarray, protocol: Protocol) -> None:
+    """A sequence too short for the protocol to measure anything is a ConfigError (checked from
+    the poses, before any map is built)."""
+    if protocol.mode == "revisit" and n < protocol.exclusion_frames + 1:
+        raise ConfigError(f"sequence {seq_id}: {n} frames: fewer than the {protocol.exclusion_frames}-frame revisit "
+                          f"exclusion of protocol {protocol.name} plus one, so no frame has a candidate")
+
+
+def check_window(seq_id: str, n: int, matcher: Any) -> None:
+    """A sequence shorter than the matcher's resolved window (SeqSLAM's `ds`) is a ConfigError:
+    every trajectory would be clipped, and its scores would measure the clipping."""
+    window = (matcher.resolved() or {}).get("ds")
+    if isinstance(window, (int, np.integer)) and n < int(window):
+        raise ConfigError(f"sequence {seq_id}: {n} frames: fewer than the {int(window)}-frame window of matcher "
+                          f"{matcher.name!r} (ds); use more frames or a smaller --matcher-set ds=")
+
+
+def _run_sequence(seq: Sequence, resolved: ResolvedRun, descriptor: Descriptor, matcher: Any) -> _SequenceOutcome:
     from .matchers.streaming import streams
 
-    sd = sequence_distances(seq, config.protocol, descriptor, config.mapper_conf, config.rotations,
+    config = resolved.config
+    sd = sequence_distances(seq, config.protocol, descriptor, config.mapper_conf, resolved.rotations,
                             stream=streams(matcher, len(seq)))
+    compile_s = dict(sd.compile_s)
+    warm_up = getattr(matcher, "warm_up", None)
+    if callable(warm_up):
+        compile_s["matching"] = float(warm_up() or 0.0)
     arrays, matching_s = match_sequence(sd, config.protocol, matcher)
+    check_window(sd.seq_id, sd.n_frames, matcher)
     metrics = _metrics(f"sequence {sd.seq_id}", config.protocol, arrays)
     return _SequenceOutcome(
         arrays, metrics, sd.n_frames, sd.scan_s, sd.sets_in_pass, sd.mapping_s, sd.describe_s, sd.n_described,
         sd.distance_s + matching_s, sd.maps_from_cache, matcher.resolved(), sd.dropped_points, sd.cut_s,
-        sd.query_describe_s,
+        sd.query_describe_s, sd.features_from_cache, compile_s, sd.cache_fill,
     )
 
 
-def run(config: RunConfig, out_dir: str | Path | None = None, command: str | None = None) -> Result:
-    """Run one descriptor under one protocol on every sequence; save and return the Result.
-    `command` is the command line recorded in the envelope."""
-    from .progress import progress
+#: Stage -> (_SequenceOutcome field, timings key); a stage's figure is per frame of the
+#: sequences that ran it in this process.
+_STAGES = {"scan": ("scan_s", "scan_ms_per_frame"), "mapping": ("mapping_s", "mapping_ms_per_frame"),
+           "cut": ("cut_s", "cut_ms_per_frame"), "describe": ("query_describe_s", "query_describe_ms_per_frame")}
 
-    descriptor: Descriptor = registry.create("descriptor", config.descriptor, config.descriptor_conf)
-    matcher = registry.create("matcher", config.matcher, config.matcher_conf)
-    dataset = registry.create_dataset(config.dataset)
-    sequences = config.resolved_sequences()
-    if config.frames is not None and config.frames < 2:
-        raise ConfigError(f"--frames must be >= 2, got {config.frames}")
-    rotations = effective_rotations(descriptor, config.rotations)
-    frame = map_frame_of(config)
-    available = dataset.sequences()
-    for s in sequences:
-        if s not in available:
-            raise ConfigError(f"dataset {config.dataset!r} has no sequence {s!r}; available: {', '.join(available)}")
 
-    outcomes: dict[str, _SequenceOutcome] = {}
-    notes: dict[str, dict[str, Any]] = {}
-    for s in progress(sequences, desc=f"{config.descriptor} {config.protocol.name}", unit="seq"):
-        seq = dataset.open(s)
-        if config.frames is not None:
-            seq = HeadSequence(seq, config.frames)
-        log.info("sequence %s: %d frames", s, len(seq))
-        outcomes[s] = _run_sequence(seq, config, descriptor, matcher)
-        if _dataset_notes(seq):
-            notes[s] = _dataset_notes(seq)
+def _timings(outcomes: dict[str, _SequenceOutcome], rotations: int, threads: int) -> dict[str, Any]:
+    """The run's stage figures: each measured in this process, or None with the stage listed in
+    `stages_cached` (its input came from a cache; `cache_fill` keeps the figures of the pass that
+    filled the map cache). `compile_ms`: first-call warm-ups, outside every stage."""
+    os_ = list(outcomes.values())
+    n_frames = sum(o.n_frames for o in os_)
+    timings: dict[str, Any] = {}
+    cached: list[str] = []
+    partly: list[str] = []
+    for stage, (attr, key) in _STAGES.items():
+        ran = [o for o in os_ if not np.isnan(getattr(o, attr))]
+        timings[key] = 1e3 * sum(getattr(o, attr) for o in ran) / max(1, sum(o.n_frames for o in ran)) if ran else None
+        if not ran:
+            cached.append(stage)
+        elif len(ran) < len(os_):
+            partly.append(stage)
+    described = [o for o in os_ if not np.isnan(o.describe_s)]
+    timings["descriptor_ms_per_frame"] = (1e3 * sum(o.describe_s for o in described)
+                                          / max(1, sum(o.n_described for o in described))) if described else None
+    timings["matching_ms_total"] = 1e3 * sum(o.matching_s for o in os_)
+    timings["maps_from_cache"] = all(o.maps_from_cache for o in os_)
+    timings["features_from_cache"] = all(o.features_from_cache for o in os_)
+    timings["viewpoint_sets_per_mapping_pass"] = max(o.sets_in_pass for o in os_)
+    timings["rotations"] = rotations
+    timings["stages_cached"] = cached
+    if partly:
+        timings["stages_partly_cached"] = partly
+    compile_ms: dict[str, float] = {}
+    for o in os_:
+        for k, v in o.compile_s.items():
+            compile_ms[k] = compile_ms.get(k, 0.0) + 1e3 * v
+    timings["compile_ms"] = compile_ms
+    fills = [o.cache_fill for o in os_ if o.cache_fill]
+    if fills:
+        frames = sum(f.get("frames") or 0 for f in fills) or n_frames
+        timings["cache_fill"] = {f"{k[:-2]}_ms_per_frame": 1e3 * sum(f.get(k) or 0.0 for f in fills) / frames
+                                 for k in ("scan_s", "mapping_s", "cut_s")}
+    timings["threads"] = threads
+    timings["n_frames"] = n_frames
+    return timings
 
-    arrays = {k: np.concatenate([o.arrays[k] for o in outcomes.values()]) for k in next(iter(outcomes.values())).arrays}
+
+def finish_run(resolved: ResolvedRun, outcomes: dict[str, dict[str, Any]], fields: dict[str, Any],
+               timings: dict[str, Any], out: Path, **info_fields: Any) -> Result:
+    """The tail every run shares (`run`, `score`): pool the per-sequence arrays, score them,
+    refuse a run in which no query has a true match, write the envelope (fingerprint and
+    provenance included) and save. `outcomes`: sequence -> {"arrays", "metrics", "n_frames"}."""
+    from .provenance import provenance
+
+    config = resolved.config
+    first = next(iter(outcomes.values()))
+    arrays = {k: np.concatenate([o["arrays"][k] for o in outcomes.values()]) for k in first["arrays"]}
+    if not np.asarray(arrays["has_true_match"]).any():
+        p = config.protocol
+        why = (f"within {p.d_thresh_m:g} m and more than {p.exclusion_frames} frames earlier" if p.mode == "revisit"
+               else f"within {p.d_thresh_m:g} m")
+        raise ConfigError(f"protocol {p.name} leaves no query with a true match ({why}) in sequence(s) "
+                          f"{', '.join(outcomes)}: recall, AUC, F1 and AP would be undefined")
     metrics = _metrics("all sequences", config.protocol, arrays)
-    n_frames = sum(o.n_frames for o in outcomes.values())
-    timings = {
-        "scan_ms_per_frame": 1e3 * sum(o.scan_s for o in outcomes.values()) / n_frames,
-        "mapping_ms_per_frame": 1e3 * sum(o.mapping_s for o in outcomes.values()) / n_frames,
-        "descriptor_ms_per_frame": 1e3 * sum(o.describe_s for o in outcomes.values())
-        / max(1, sum(o.n_described for o in outcomes.values())),
-        "matching_ms_total": 1e3 * sum(o.matching_s for o in outcomes.values()),
-        "maps_from_cache": all(o.maps_from_cache for o in outcomes.values()),
-        "viewpoint_sets_per_mapping_pass": max(o.sets_in_pass for o in outcomes.values()),
-        # cutting every viewpoint set's maps from the local map (part of mapping), and describing
-        # the query sets (all K headings of a rotation search), per query frame
-        "cut_ms_per_frame": 1e3 * sum(o.cut_s for o in outcomes.values()) / n_frames,
-        "query_describe_ms_per_frame": 1e3 * sum(o.query_describe_s for o in outcomes.values()) / n_frames,
-        "rotations": rotations,
-    }
     info = Result.make_info(
-        descriptor=config.descriptor,
-        protocol=config.protocol.name,
-        matcher=config.matcher,
-        dataset=config.dataset,
-        simulated=bool(getattr(dataset, "simulated", False)),
-        sequences=list(sequences),
-        n_frames={s: o.n_frames for s, o in outcomes.items()},
-        dropped_points={s: o.dropped_points for s, o in outcomes.items()},
-        seed=config.protocol.seed,
-        config=config.to_dict(),
-        command=command,
-        param_hash={"descriptor": descriptor.param_hash(), "matcher": matcher.param_hash()},
-        descriptor_conf=descriptor.conf,
-        matcher_conf=matcher.conf,
-        matcher_resolved={s: o.matcher_resolved for s, o in outcomes.items() if o.matcher_resolved},
-        rotations=rotations,
-        rotations_requested=config.rotations,
-        map_frame=frame,
-        **({"dataset_notes": notes} if notes else {}),
+        descriptor=config.descriptor, protocol=config.protocol.name, matcher=config.matcher, dataset=config.dataset,
+        sequences=list(outcomes), n_frames={s: o["n_frames"] for s, o in outcomes.items()}, seed=config.protocol.seed,
+        config=config.to_dict(), d_thresh_m=config.protocol.d_thresh_m, **info_fields,
     )
-    fields = fingerprint_fields(config, descriptor, matcher)
+    info["provenance"] = provenance()
     info["fingerprint"] = fingerprint(fields)
     info["fingerprint_fields"] = fields
-    result = Result(info, metrics, {s: o.metrics for s, o in outcomes.items()}, timings, arrays)
-    out = Path(out_dir) if out_dir is not None else default_run_dir(config)
+    result = Result(info, metrics, {s: o["metrics"] for s, o in outcomes.items()}, timings, arrays)
     result.save(out)
     result.info["run_dir"] = str(out)
     log.info("saved %s", out)
     return result
 
+
+def check_out_dir(out: Path, overwrite: bool) -> None:
+    """Refuse to replace a finished run (a result.json in `out`) unless `overwrite`."""
+    from .result import RESULT_FILE
+
+    if not overwrite and (out / RESULT_FILE).exists():
+        raise ConfigError(f"{out}: holds a finished run; pass --overwrite to replace it, or -o another folder")
+
+
+def open_sequence(dataset: Any, sequence: str, frames: int | str | None) -> Sequence:
+    """A dataset's sequence, cut to `frames` (N, or START:STOP[:STEP])."""
+    from .runconfig import frames_slice
+
+    seq = dataset.open(sequence)
+    if frames is None:
+        return seq
+    if isinstance(frames, int):
+        return HeadSequence(seq, frames)
+    from .frames import SlicedSequence
+
+    return SlicedSequence(seq, frames_slice(frames))
+
+
+def run(config: RunConfig, out_dir: str | Path | None = None, command: str | None = None,
+        overwrite: bool = True) -> Result:
+    """Run one descriptor under one protocol on every sequence; save and return the Result.
+    `command` is the command line recorded in the envelope; with `overwrite` False a finished
+    run in the folder is an error (nothing is computed)."""
+    import os
+
+    from .progress import progress
+
+    resolved = resolve(config)
+    out = Path(out_dir) if out_dir is not None else resolved.run_dir()
+    check_out_dir(out, overwrite)
+    descriptor: Descriptor = registry.create("descriptor", config.descriptor, config.descriptor_conf)
+    matcher = registry.create("matcher", config.matcher, config.matcher_conf)
+    dataset = registry.create_dataset(config.dataset)
+    available = dataset.sequences()
+    for s in resolved.sequences:
+        if s not in available:
+            raise ConfigError(f"dataset {config.dataset!r} has no sequence {s!r}; available: {', '.join(available)}")
+    seqs = {s: open_sequence(dataset, s, config.frames) for s in resolved.sequences}
+    for s, seq in seqs.items():  # before any map is built
+        check_measurable(s, len(seq), pose_xy_yaw(seq.poses), config.protocol)
+
+    outcomes: dict[str, _SequenceOutcome] = {}
+    notes: dict[str, dict[str, Any]] = {}
+    for s in progress(resolved.sequences, desc=f"{config.descriptor} {config.protocol.name}", unit="seq"):
+        seq = seqs[s]
+        log.info("sequence %s: %d frames", s, len(seq))
+        outcomes[s] = _run_sequence(seq, resolved, descriptor, matcher)
+        if _dataset_notes(seq):
+            notes[s] = _dataset_notes(seq)
+
+    from .threads import kernel_threads
+
+    timings = _timings(outcomes, resolved.rotations, kernel_threads(os.cpu_count() or 1))
+    timings["describe_batch"] = SCAN_BATCH if "scan" in descriptor.inputs else DESCRIBE_BATCH
+    return finish_run(
+        resolved, {s: {"arrays": o.arrays, "metrics": o.metrics, "n_frames": o.n_frames} for s, o in outcomes.items()},
+        fingerprint_fields(resolved, descriptor, matcher), timings, out,
+        simulated=bool(getattr(dataset, "simulated", False)), command=command,
+        dropped_points={s: o.dropped_points for s, o in outcomes.items()},
+        param_hash={"descriptor": descriptor.param_hash(), "matcher": matcher.param_hash()},
+        descriptor_conf=descriptor.conf, matcher_conf=matcher.conf,
+        matcher_resolved={s: o.matcher_resolved for s, o in outcomes.items() if o.matcher_resolved},
+        rotations=resolved.rotations, rotations_requested=config.rotations, map_frame=resolved.map_frame,
+        **({"dataset_notes": notes} if notes else {}),
+    )

@@ -40,15 +40,19 @@ _MODES = ("viewpoint", "revisit")
 _NOISES = ("uniform", "gaussian")
 
 
-def _fmt(x: float) -> str:
-    # Shortest positional form that round-trips (10.0 -> "10", 1.5 -> "1.5"); `:g` would
-    # round to 6 digits and switch to exponents, which the name pattern does not accept.
+def format_number(x: float) -> str:
+    """The shortest positional form of a number that round-trips (10.0 -> "10", 1.5 -> "1.5"),
+    as protocol names write it."""
+    # `:g` would round to 6 digits and switch to exponents, which the name pattern does not accept.
     return np.format_float_positional(float(x), trim="-")
+
+
+_fmt = format_number
 
 
 @dataclass(frozen=True)
 class Protocol:
-    """One evaluation protocol (DESIGN.md, Protocol).
+    """One evaluation protocol (docs/design.md, "Protocols").
 
     viewpoint mode: reference = the sequence at its true poses, query = the same frames seen from
     perturbed viewpoints (dx, dy ~ U(-t, t), dtheta ~ U(-r, r) per frame for `uniform`; for
@@ -98,6 +102,12 @@ class Protocol:
     def is_noisy(self) -> bool:
         """Whether query viewpoints differ from the true poses."""
         return self.translation_m > 0 or self.heading_rad > 0
+
+    @property
+    def exclusion(self) -> int | None:
+        """The revisit exclusion in frames (a query's candidates lie more than this many frames
+        before it), or None in viewpoint mode, where every frame is a candidate."""
+        return self.exclusion_frames if self.mode == "revisit" else None
 
     def with_seed(self, seed: int) -> "Protocol":
         """The same protocol with another noise seed."""

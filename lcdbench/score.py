@@ -11,7 +11,6 @@ it beside ordinary runs.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import time
 import zipfile
@@ -24,6 +23,7 @@ from . import defaults, registry
 from .descriptor import Descriptor
 from .errors import ConfigError, DataError
 from .frames import pose_xy_yaw
+from .hashing import file_digest
 from .maps import MapBatch
 from .matcher import MatchGeometry
 from .protocol import Protocol
@@ -81,18 +81,19 @@ def load_features(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
     return ref, query
 
 
-def load_poses(path: str | Path, calib: str | Path | None = None) -> np.ndarray:
-    """Sensor-to-world poses (n, 4, 4) of a KITTI or TUM file; KITTI camera poses become LiDAR
-    poses with calib.txt's Tr."""
-    from .datasets.kitti import camera_to_lidar, read_calib
+def load_poses(path: str | Path, calib: str | Path | None = None, frame: str = "auto") -> np.ndarray:
+    """Sensor-to-world LiDAR poses (n, 4, 4) of a KITTI or TUM file. KITTI camera poses become
+    LiDAR poses with the Tr of `calib` or of a `calib.txt` beside the poses; KITTI poses that
+    move like a camera's with no calibration are a DataError (`frame` "lidar" takes them as given,
+    "camera" demands a calibration). TUM files are taken as given."""
+    from .datasets.pose_frames import to_lidar_frame
     from .datasets.poses import read_trajectory
 
     traj = read_trajectory(path)
-    if calib is None:
-        return traj.poses
-    if traj.format != "kitti":
+    if calib is not None and traj.format != "kitti":
         raise ConfigError(f"{path}: --calib turns KITTI camera poses into LiDAR poses; these are {traj.format} poses")
-    return camera_to_lidar(traj.poses, read_calib(calib)["Tr"])
+    to_lidar_frame(traj, None if calib is None else Path(calib), frame)
+    return traj.poses
 
 
 def _distance_plugin(name: str) -> Descriptor:
@@ -102,11 +103,7 @@ def _distance_plugin(name: str) -> Descriptor:
 
 
 def _file_hash(*paths: str | Path | None) -> str:
-    h = hashlib.sha256()
-    for p in paths:
-        if p is not None:
-            h.update(Path(p).read_bytes())
-    return h.hexdigest()[:16]
+    return file_digest(*paths)
 
 
 def score(features: str | Path, poses: str | Path, protocol: Protocol, matcher: str = defaults.MATCHER,
@@ -114,7 +111,7 @@ def score(features: str | Path, poses: str | Path, protocol: Protocol, matcher: 
           calib: str | Path | None = None, name: str | None = None, sequence: str | None = None,
           distance: str = DEFAULT_DISTANCE, simulated: bool = False, command: str | None = None,
           streaming: str = "auto", executor: Any = None, prefilter: int | None = None,
-          band: int | None = None) -> Result:
+          band: int | None = None, frame: str = "auto", overwrite: bool = True) -> Result:
     """Score features under a protocol and matcher; save and return the Result (default folder
     `results/file-<poses>/external:<name>__...`). Every input is checked before anything is written.
 
@@ -122,13 +119,17 @@ def score(features: str | Path, poses: str | Path, protocol: Protocol, matcher: 
     (`lcdbench.matchers.streaming`), "off" on the full matrix, "auto" streams above
     `defaults.STREAMING_FRAMES` frames; `executor` (e.g. a DaskExecutor) runs the blocks.
     `prefilter` = k: SeqSLAM searches trajectories only within `band` frames (default its ds)
-    of each query's k nearest references (`lcdbench.matchers.prefilter`, approximate)."""
-    from .pipeline import (RunConfig, SequenceDistances, _metrics, default_run_dir, fingerprint, match_sequence,
-                           query_arrays)
+    of each query's k nearest references (`lcdbench.matchers.prefilter`, approximate). `frame`:
+    the poses' frame (see load_poses); with `overwrite` False a finished run in the folder is an
+    error."""
+    from .pipeline import (SequenceDistances, _metrics, check_measurable, check_out_dir, check_window, finish_run,
+                           match_sequence, query_arrays)
+    from .provenance import plugin_code
+    from .runconfig import ResolvedRun, RunConfig
 
     features, poses = Path(features), Path(poses)
     ref, query = load_features(features)
-    T = load_poses(poses, calib)
+    T = load_poses(poses, calib, frame)
     n = len(ref)
     if len(T) != n:
         raise DataError(f"{poses}: {len(T)} poses but {features} has {n} feature rows")
@@ -148,16 +149,25 @@ def score(features: str | Path, poses: str | Path, protocol: Protocol, matcher: 
               or prefilter is not None)
     seq_id = sequence or poses.stem
     label = f"external:{name or features.stem}"
+    config = RunConfig(descriptor=label, protocol=protocol, dataset=f"file:{poses}", sequences=(seq_id,),
+                       matcher=matcher, matcher_conf=dict(matcher_conf or {}))
+    resolved = ResolvedRun(config, 1, config.map_frame, (seq_id,))
+    if out_dir is None:
+        out = resolved.run_dir()
+        out = out.with_name(out.name.replace(":", "-"))
+    else:
+        out = Path(out_dir)
+    check_out_dir(out, overwrite)
 
     xy_yaw = pose_xy_yaw(T)
+    check_measurable(seq_id, n, xy_yaw, protocol)
     query_vp = protocol.query_viewpoints(xy_yaw, seq_id) if protocol.is_noisy else xy_yaw
     t0 = time.perf_counter()
     source = None
     if stream:  # distances computed block by block inside the matching
         from .matchers.streaming import FeatureRows
 
-        source = FeatureRows(descriptor, query if query is not None else ref, ref,
-                             protocol.exclusion_frames if protocol.mode == "revisit" else None)
+        source = FeatureRows(descriptor, query if query is not None else ref, ref, protocol.exclusion)
         dist, allowed = np.zeros((0, 0), np.float32), None
     else:
         dist, allowed = descriptor.distance(query if query is not None else ref, ref), protocol.candidates(n)
@@ -171,45 +181,33 @@ def score(features: str | Path, poses: str | Path, protocol: Protocol, matcher: 
         from .matchers.prefilter import prefilter_match
 
         t1 = time.perf_counter()
-        matches = prefilter_match(m, descriptor, query if query is not None else ref, ref,
-                                  protocol.exclusion_frames if protocol.mode == "revisit" else None, geometry,
+        matches = prefilter_match(m, descriptor, query if query is not None else ref, ref, protocol.exclusion, geometry,
                                   prefilter, band)
         arrays, matching_s = query_arrays(sd, protocol, matches), time.perf_counter() - t1
     else:
         arrays, matching_s = match_sequence(sd, protocol, m, executor)
+    check_window(seq_id, n, m)
     metrics = _metrics(f"sequence {seq_id}", protocol, arrays)
 
-    config = RunConfig(descriptor=label, protocol=protocol, dataset=f"file:{poses}", sequences=(seq_id,),
-                       matcher=matcher, matcher_conf=dict(matcher_conf or {}))
     from . import __version__
 
     external = {"features": str(features), "poses": str(poses), "calib": None if calib is None else str(calib),
                 "distance": distance, "shape": list(ref.shape), "query_features": query is not None,
                 "streaming": stream, "executor": getattr(executor, "name", None) if stream else None,
-                "prefilter": None if prefilter is None else {"k": prefilter, "band": band}}
+                "prefilter": None if prefilter is None else {"k": prefilter, "band": band}, "pose_frame": frame}
     fields = {
         "config": config.to_dict(),
         "descriptor": _file_hash(features) + ":" + descriptor.param_hash(),
         "matcher": m.param_hash() + ("" if prefilter is None else f":prefilter-k{prefilter}-band{band}"),
+        "descriptor_code": plugin_code(type(descriptor)),
+        "matcher_code": plugin_code(type(m)),
         "sequence_identities": {seq_id: "file-" + _file_hash(poses, calib)},
         "lcdbench_version": __version__,
     }
-    info = Result.make_info(
-        descriptor=label, protocol=protocol.name, matcher=matcher, dataset=config.dataset, simulated=simulated,
-        sequences=[seq_id], n_frames={seq_id: n}, seed=protocol.seed, config=config.to_dict(), command=command,
+    timings = {"matching_ms_total": 1e3 * (distance_s + matching_s)}
+    return finish_run(
+        resolved, {seq_id: {"arrays": arrays, "metrics": metrics, "n_frames": n}}, fields, timings, out,
+        simulated=simulated, command=command,
         param_hash={"descriptor": fields["descriptor"], "matcher": m.param_hash()}, descriptor_conf={},
         matcher_conf=m.conf, matcher_resolved={seq_id: m.resolved()} if m.resolved() else {}, external=external,
     )
-    info["fingerprint"] = fingerprint(fields)
-    info["fingerprint_fields"] = fields
-    timings = {"matching_ms_total": 1e3 * (distance_s + matching_s)}
-    result = Result(info, metrics, {seq_id: metrics}, timings, arrays)
-    if out_dir is None:
-        out = default_run_dir(config)
-        out = out.with_name(out.name.replace(":", "-"))
-    else:
-        out = Path(out_dir)
-    result.save(out)
-    result.info["run_dir"] = str(out)
-    log.info("saved %s", out)
-    return result

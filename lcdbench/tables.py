@@ -23,24 +23,49 @@ def dataset_label(info: dict[str, Any]) -> str:
     return f"{info.get('dataset')} (SIMULATED)" if info.get("simulated") else str(info.get("dataset"))
 
 
+def _ms(t: dict[str, Any], key: str, stage: str, fmt: str = ".2f") -> str:
+    """A stage figure, or `cached` when the stage did not run in the run's process."""
+    if stage in (t.get("stages_cached") or []):
+        return "cached"
+    return num(t.get(key), fmt)
+
+
+#: What the recall columns of `run_summary` mean (printed under the table).
+RECALL_NOTE = ("R@100P: recall at 100% precision. paper: of the queries whose best match is correct, the share "
+               "accepted before the first wrong one (Yin et al.'s convention; ROC AUC, max F1 and AP use it too). "
+               "strict: the same accepted matches over every query with a true match.")
+
+
 def run_summary(result: Result, tablefmt: str = "github") -> str:
-    """The table `lcdbench run` prints: one row pooled, one per sequence."""
+    """The table `lcdbench run` prints: one row pooled, one per sequence, with the matcher, the
+    number of queries and the match radius; the timing table below, stages whose input came
+    from a cache shown as `cached`."""
     from tabulate import tabulate
 
-    headers = ["descriptor", "protocol", "dataset", "sequence", "R@100P paper", "R@100P strict",
-               "ROC AUC", "max F1", "AP"]
+    headers = ["descriptor", "protocol", "matcher", "dataset", "sequence", "queries", "d_thresh m", "R@100P paper",
+               "R@100P strict", "ROC AUC", "max F1", "AP"]
     rows = []
     info = result.info
+    d_thresh = info.get("d_thresh_m", (info.get("config") or {}).get("protocol", {}).get("d_thresh_m"))
     blocks = [("all", result.metrics)] + list(result.per_sequence.items())
     for seq, m in blocks:
         r = m.get("recall_at_100p", {})
-        rows.append([info["descriptor"], info["protocol"], dataset_label(info), seq, pct(r.get("paper")),
-                     pct(r.get("strict")), num(m.get("roc_auc")), num(m.get("max_f1")), num(m.get("average_precision"))])
+        rows.append([info["descriptor"], info["protocol"], info.get("matcher", "?"), dataset_label(info), seq,
+                     m.get("n_queries", "?"), num(d_thresh, "g"), pct(r.get("paper")), pct(r.get("strict")),
+                     num(m.get("roc_auc")), num(m.get("max_f1")), num(m.get("average_precision"))])
     t = result.timings
     timing = tabulate(
-        [[num(t.get("scan_ms_per_frame"), ".2f"), num(t.get("mapping_ms_per_frame"), ".2f"), num(t.get("descriptor_ms_per_frame"), ".2f"),
-          num(t.get("matching_ms_total"), ".0f"), "yes" if t.get("maps_from_cache") else "no"]],
-        headers=["scan read/sim ms/frame", "mapping ms/frame", "descriptor ms/frame", "matching ms total", "maps from cache"],
+        [[_ms(t, "scan_ms_per_frame", "scan"), _ms(t, "mapping_ms_per_frame", "mapping"),
+          _ms(t, "descriptor_ms_per_frame", "describe"), num(t.get("matching_ms_total"), ".0f"),
+          "yes" if t.get("maps_from_cache") else "no", "yes" if t.get("features_from_cache") else "no",
+          num(sum((t.get("compile_ms") or {}).values()), ".0f") if "compile_ms" in t else "n/a"]],
+        headers=["scan read/sim ms/frame", "mapping ms/frame", "descriptor ms/frame", "matching ms total",
+                 "maps from cache", "features from cache", "warm-up ms"],
         tablefmt=tablefmt,
     )
-    return tabulate(rows, headers=headers, tablefmt=tablefmt) + "\n\n" + timing
+    notes = [RECALL_NOTE]
+    if t.get("stages_cached"):
+        notes.append("cached: the stage's input came from the cache, so this run did not measure it.")
+    notes.append("warm-up: first calls (JIT compilation, model set-up), outside every stage figure.")
+    return (tabulate(rows, headers=headers, tablefmt=tablefmt) + "\n\n" + timing + "\n\n"
+            + "\n".join(notes))

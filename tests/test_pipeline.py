@@ -70,9 +70,14 @@ def test_cli_run_and_warm_cache(tmp_path: Path) -> None:
     second = Result.load(tmp_path / "b", arrays=False)
     assert second.timings["maps_from_cache"] is True
     assert second.metrics == first.metrics
-    # cached maps report what building them cost, not what loading them cost
-    assert second.timings["mapping_ms_per_frame"] == pytest.approx(first.timings["mapping_ms_per_frame"])
+    # a stage this run did not run is `cached`, never the figures of the run that filled the cache;
+    # those are kept apart, labelled as the cache fill's
+    assert second.timings["mapping_ms_per_frame"] is None and second.timings["scan_ms_per_frame"] is None
+    assert {"scan", "mapping", "cut"} <= set(second.timings["stages_cached"])
+    assert second.timings["cache_fill"]["mapping_ms_per_frame"] == pytest.approx(first.timings["mapping_ms_per_frame"])
+    assert "| cached " in res.output
     assert first.timings["mapping_ms_per_frame"] > 0 and first.timings["scan_ms_per_frame"] > 0
+    assert first.timings["stages_cached"] == []
 
 
 def test_unknown_sequence(tmp_path: Path) -> None:

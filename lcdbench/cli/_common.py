@@ -13,6 +13,11 @@ dataset_option = click.option(
          "or 'rosbag:PATH[,KEY=VALUE...]' (options: README).",
 )
 
+frames_option = click.option(
+    "--frames", "-n", default=None, metavar="N|START:STOP[:STEP]",
+    help="Use only some frames of each sequence: the first N, or a slice START:STOP[:STEP] (quick runs).",
+)
+
 
 def not_implemented(what: str, issue: int) -> None:
     """Fail honestly for a command a later issue fills in."""

@@ -103,6 +103,8 @@ class ExtractedSet:
     maps: ViewMaps
     from_cache: bool
     timing: dict[str, Any]
+    #: The set's map cache key (what determines its maps), e.g. for the feature cache.
+    key: str = ""
 
     def batch(self, inputs: tuple[str, ...], spec: MapSpec, res: float, frames: slice | None = None) -> MapBatch:
         """The map inputs of frames `frames` (all by default) as a MapBatch."""
@@ -181,11 +183,13 @@ def extract_view_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spe
     todo = {name: vps[name] for name in vps if name not in stored}
     if todo:
         log.info("building local maps of sequence %s for %d viewpoint set(s)", sequence.id, len(todo))
+        compile_s = warm_up_mapper(conf)
         timed = TimedSequence(sequence)
         t0 = time.perf_counter()
         built, cut_s = build_view_maps(timed, todo, spec, conf, no_cells=set(extra), timed=True)
         timing = {"mapping_s": time.perf_counter() - t0 - timed.read_s, "scan_s": timed.read_s, "cut_s": cut_s,
-                  "sets_in_pass": len(todo), "frames": n, "dropped_points": dropped_points(sequence)}
+                  "sets_in_pass": len(todo), "frames": n, "dropped_points": dropped_points(sequence),
+                  "compile_s": compile_s}
         for name, maps in built.items():
             stored[name] = maps
             if cache:
@@ -202,7 +206,8 @@ def extract_view_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spe
             base = stored[extra[name][0]]
             vm = dataclasses.replace(vm, cell_rel=base.cell_rel, cell_offsets=base.cell_offsets,
                                      anchors=base.anchors, sensor_z=base.sensor_z)
-        out[name] = ExtractedSet(vm, name in hits, timings_of.get(name) or _load_timing(paths[name]))
+        out[name] = ExtractedSet(vm, name in hits, timings_of.get(name) or _load_timing(paths[name]),
+                                 entry_key(metas[name]))
     return out
 
 
@@ -276,6 +281,18 @@ def cached_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spec: Map
             return None
         out[name] = hit.to_batch(map_inputs, spec, conf["resolution_m"])
     return out
+
+
+def warm_up_mapper(conf: dict[str, Any]) -> float:
+    """Compile the mapper's kernels (or load them from numba's disk cache) on a tiny synthetic scan,
+    so that a pass's timing holds no compilation; returns the seconds it took."""
+    t0 = time.perf_counter()
+    mapper = LocalMapper(conf)
+    rng = np.random.default_rng(0)
+    pts = np.concatenate([rng.uniform(-10, 10, (64, 2)), rng.uniform(-1, 2, (64, 1)), np.zeros((64, 1))], axis=1)
+    mapper.insert(pts.astype(np.float32), np.eye(4))
+    mapper.occupied_keys()
+    return time.perf_counter() - t0
 
 
 def build_view_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spec: MapSpec,
