@@ -53,8 +53,12 @@ def make_report(paths: list[str | Path], output: str | Path, fmt: str = "md", fi
 
     families = available_families()
     parts = []
+    subs: dict[str, str] = {}
+    for d in per_dataset if len(per_dataset) > 1 else ():
+        tag = dataset_tag(d)
+        subs[d] = tag if tag not in subs.values() else f"{tag}-{len(subs) + 1}"  # folder:/a/x beside folder:/b/x
     for d, rs in per_dataset.items():
-        sub = "" if len(per_dataset) == 1 else dataset_tag(d)
+        sub = subs.get(d, "")
         part = Part(d, rs, agg[agg["dataset"] == d].reset_index(drop=True),
                     long[long["dataset"] == d].reset_index(drop=True),
                     {r.info["protocol"]: run_protocol(r.info) for r in rs + bounds[d]})

@@ -70,7 +70,7 @@ def header(runs: list[Result], report_command: str | None = None) -> list[str]:
     else:
         for d, k in kinds.items():
             out += [f"> **Dataset `{d}`** ({len(parts[d])} runs): {_KIND_TEXT.get(k, k)}.", ">"]
-        out[-1:] = ["> The paper's numbers are KITTI on a Titan X and are shown only for orientation.", ""]
+        out += ["> The paper's numbers are KITTI on a Titan X and are shown only for orientation.", ""]
     odometry = sorted({f"{i.get('dataset')} {s}" for i in infos for s, n in (i.get("dataset_notes") or {}).items()
                        if n.get("ground_truth")})
     if odometry:

@@ -56,7 +56,7 @@ def spread(values: list[float], n_runs: int, digits: int = 2) -> str:
 def stage_cell(runs: list[Result], stage: str, key: str) -> str:
     """One stage of a group of runs: the spread of the figures measured in their runs; only
     where none was, that of runs that do not say (marked UNKNOWN_MARK); `cached` where every
-    run's figure came from a cache; `n/a` where none is recorded."""
+    run's figure came from a cache; else `n/a` (not recorded)."""
     by: dict[str, list[float]] = {MEASURED: [], UNKNOWN: [], CACHED: []}
     for r in runs:
         v = r.timings.get(key)
@@ -69,7 +69,7 @@ def stage_cell(runs: list[Result], stage: str, key: str) -> str:
         return spread(by[MEASURED], len(runs))
     if by[UNKNOWN]:
         return f"{spread(by[UNKNOWN], len(runs))} {UNKNOWN_MARK}"
-    return "cached" if by[CACHED] else "n/a"
+    return "cached" if len(by[CACHED]) == len(runs) else "n/a"
 
 
 def timing_rows(runs: list[Result]) -> list[list[str]]:

@@ -1,0 +1,269 @@
+"""The report generator cell by cell: small runs with known metrics and timings are saved, the
+report is generated afresh, its markdown tables are parsed and every cell is checked against the
+inputs (mixed simulated and real datasets, all simulated, cached stages, fingerprints)."""
+
+from __future__ import annotations
+
+import json
+import statistics
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from independent import mean_std_text
+
+from lcdbench.errors import DataError
+from lcdbench.reporting import make_report
+from lcdbench.reporting.collect import aggregate, load_runs, long_table
+from lcdbench.result import SCHEMA_VERSION, Result
+
+REAL = "folder:/data/kitti/dataset"
+CPU = "Intel(R) Xeon(R) CPU @ 2.20GHz"
+#: The metrics of the paper grid: report heading, metric, scale, digits.
+GRID = (
+    ("Recall at 100% precision, paper convention (Table I)", "paper", 100, 1),
+    ("Recall at 100% precision, strict convention", "strict", 100, 1),
+    ("ROC AUC (the paper's Fig. 7 as a table)", "roc_auc", 1, 3),
+    ("Maximum F1", "max_f1", 1, 3),
+    ("Average precision", "average_precision", 1, 3),
+)
+N = 20
+
+
+def _metrics(base: float) -> dict[str, Any]:
+    return {"recall_at_100p": {"paper": base, "strict": base / 2}, "roc_auc": 0.5 + base / 3,
+            "max_f1": 0.4 + base / 4, "average_precision": 0.3 + base / 5, "n_queries": N, "n_correct": 10,
+            "n_true": N}
+
+
+def _save(root: Path, descriptor: str, protocol: str, seed: int, dataset: str = "sim", base: float = 0.5,
+          timings: dict[str, Any] | None = None, machine: dict[str, Any] | None = None,
+          fields: dict[str, Any] | None = None, simulated: bool | None = None) -> Path:
+    """A run folder whose metrics are `_metrics(base)`; no viewpoints, so no upper-bound rows."""
+    config = {"descriptor": descriptor, "protocol": {"name": protocol, "seed": seed}, "dataset": dataset,
+              "matcher": "seqslam", "sequences": ["00"]}
+    info = {"schema_version": SCHEMA_VERSION, "lcdbench_version": "0.1.0",
+            "created_utc": "2026-01-01T00:00:00+00:00", "git_commit": "0",
+            "machine": machine or {"node": "h", "machine": "x86_64", "cpu_count": 2, "python": "3.11"},
+            "descriptor": descriptor, "protocol": protocol, "matcher": "seqslam", "dataset": dataset,
+            "simulated": dataset == "sim" if simulated is None else simulated, "sequences": ["00"],
+            "n_frames": {"00": N}, "seed": seed, "config": config,
+            "fingerprint_fields": {"config": config, "descriptor_code": "d1", "matcher_code": "m1", **(fields or {})}}
+    arrays = {"sequence": np.array(["00"] * N), "query_index": np.arange(N), "pred_ref": np.arange(N),
+              "score": np.linspace(0, 1, N), "correct": np.arange(N) % 2 == 0, "has_true_match": np.ones(N, bool)}
+    m = _metrics(base)
+    t = timings or {"descriptor_ms_per_frame": 1.0, "mapping_ms_per_frame": 2.0, "matching_ms_total": 30.0,
+                    "stages_cached": []}
+    tag = "real" if dataset != "sim" else "sim"
+    folder = root / tag / f"{descriptor}__{protocol}__seqslam__seed{seed}"
+    Result(info, m, {"00": m}, t, arrays).save(folder)
+    return folder
+
+
+def _section(text: str, heading: str, level: str = "##") -> str:
+    """The text under `heading` up to the next heading of the same or a higher level."""
+    start = text.index(f"{level} {heading}\n")
+    rest = text[start + len(level) + len(heading) + 2:]
+    ends = [i for i in (rest.find("\n" + "#" * n + " ") for n in range(1, len(level) + 1)) if i >= 0]
+    return rest[:min(ends)] if ends else rest
+
+
+def _table(section: str) -> tuple[list[str], list[list[str]]]:
+    """The first markdown table of `section`: header and rows of cell texts."""
+    all_lines = section.splitlines()
+    first = next(i for i, ln in enumerate(all_lines) if ln.startswith("|"))
+    lines = []
+    for ln in all_lines[first:]:
+        if not ln.startswith("|"):
+            break
+        lines.append(ln)
+    split = [[c.strip() for c in ln.strip().strip("|").split("|")] for ln in lines]
+    assert set("".join(split[1])) <= {"-", ":"}
+    return split[0], split[2:]
+
+
+def _cells(section: str) -> dict[tuple[str, str], str]:
+    header, rows = _table(section)
+    return {(row[0], col): c for row in rows for col, c in zip(header[1:], row[1:])}
+
+
+def _grid_expectations(inputs: dict[tuple[str, str], list[float]], metric: str, scale: float,
+                       digits: int) -> dict[tuple[str, str], str]:
+    out = {}
+    for (row, proto), bases in inputs.items():
+        vals = []
+        for b in bases:
+            m = _metrics(b)
+            vals.append(m["recall_at_100p"][metric] if metric in ("paper", "strict") else m[metric])
+        out[(row, proto)] = mean_std_text(vals, scale, digits)
+    return out
+
+
+# -- datasets ---------------------------------------------------------------------------------
+SIM_INPUTS = {("sad · seqslam", "T1_R1"): [0.5, 0.6, 0.9], ("sad · seqslam", "T10_R1.5"): [0.3, 0.2],
+              ("mix · seqslam", "T1_R1"): [0.7, 0.8]}
+REAL_INPUTS = {("sad · seqslam", "T1_R1"): [0.1, 0.25], ("sad · seqslam", "T10_R1.5"): [0.05]}
+
+
+def _save_inputs(root: Path, inputs: dict[tuple[str, str], list[float]], dataset: str) -> None:
+    for (row, proto), bases in inputs.items():
+        for seed, b in enumerate(bases):
+            _save(root, row.split(" ")[0], proto, seed, dataset, b)
+
+
+def _check_grid(part: str, inputs: dict[tuple[str, str], list[float]], level: str) -> None:
+    for heading, metric, scale, digits in GRID:
+        cells = _cells(_section(part, heading, level))
+        want = _grid_expectations(inputs, metric, scale, digits)
+        shown = {k: v for k, v in cells.items() if v != "—"}
+        assert shown == want, heading
+        assert all(cells[k] == "—" for k in set(cells) - set(want))
+
+
+def test_mixed_sim_and_real_runs_are_reported_apart(tmp_path: Path) -> None:
+    _save_inputs(tmp_path, SIM_INPUTS, "sim")
+    _save_inputs(tmp_path, REAL_INPUTS, REAL)
+    text = make_report([tmp_path], tmp_path / "r.md", figures=False).read_text()
+    assert "SIMULATED DATA" not in text
+    lines = [ln for ln in text.splitlines() if ln.startswith("> **Dataset")]
+    assert lines == [f"> **Dataset `{REAL}`** (3 runs): **real data**: recorded scans read by lcdbench.",
+                     "> **Dataset `sim`** (7 runs): **SIMULATED**: lcdbench's embedded LiDAR simulator (a procedural "
+                     "city scanned by a simulated HDL-64E)."]
+    assert "> **Warning:** results mix datasets" in text
+    real = _section(text, f"Dataset `{REAL}` (real)")
+    sim = _section(text, "Dataset `sim` (SIMULATED)")
+    _check_grid(real, REAL_INPUTS, "###")
+    _check_grid(sim, SIM_INPUTS, "###")
+    assert "ours (SIMULATED)" not in real and "— ours, " in real
+    assert "— ours (SIMULATED), " in sim
+    seeds = _cells(_section(real, "Seeds per cell", "###"))
+    assert seeds == {("sad · seqslam", "T1_R1"): "2", ("sad · seqslam", "T10_R1.5"): "1"}
+    seeds = _cells(_section(sim, "Seeds per cell", "###"))
+    assert seeds == {("sad · seqslam", "T1_R1"): "3", ("sad · seqslam", "T10_R1.5"): "2",
+                     ("mix · seqslam", "T1_R1"): "2", ("mix · seqslam", "T10_R1.5"): "—"}
+    # the aggregated table keeps them apart too
+    rows = json.loads(make_report([tmp_path], tmp_path / "r.json", fmt="json").read_text())
+    got = {(r["dataset"], r["descriptor"], r["protocol"]): r["n_seeds"] for r in rows}
+    want = {(d, *k): len(v) for d, inputs in (("sim", SIM_INPUTS), (REAL, REAL_INPUTS)) for k, v in inputs.items()}
+    assert got == want
+
+
+def test_all_simulated_runs_get_the_banner(tmp_path: Path) -> None:
+    _save_inputs(tmp_path, SIM_INPUTS, "sim")
+    text = make_report([tmp_path], tmp_path / "r.md", figures=False).read_text()
+    assert text.splitlines()[2].startswith("> **SIMULATED DATA.** Every number below comes from lcdbench's embedded")
+    assert "## Dataset" not in text and "> **Dataset" not in text and "Warning" not in text
+    _check_grid(text, SIM_INPUTS, "##")
+
+
+def test_a_real_dataset_alone_is_labelled_real(tmp_path: Path) -> None:
+    _save_inputs(tmp_path, REAL_INPUTS, REAL)
+    _save(tmp_path / "old", "mix", "T1_R1", 0, "folder:/other", simulated=None)
+    d = json.loads((tmp_path / "old/real/mix__T1_R1__seqslam__seed0/result.json").read_text())
+    del d["simulated"]
+    (tmp_path / "old/real/mix__T1_R1__seqslam__seed0/result.json").write_text(json.dumps(d))
+    text = make_report([tmp_path], tmp_path / "r.md", figures=False).read_text()
+    assert "SIMULATED" not in text
+    assert f"> **Dataset `{REAL}`** (3 runs): **real data**" in text
+    assert "> **Dataset `folder:/other`** (1 runs): not recorded whether simulated." in text
+
+
+# -- fingerprints -----------------------------------------------------------------------------
+@pytest.mark.parametrize("field", ["descriptor_code", "matcher_code", "dataset_code", "sequence_identities"])
+def test_runs_of_other_plugin_code_are_refused(tmp_path: Path, field: str) -> None:
+    _save(tmp_path, "sad", "T1_R1", 0)
+    _save(tmp_path, "sad", "T1_R1", 1, fields={field: "changed"})
+    with pytest.raises(DataError, match=rf"differ in {field}, not only in the seed"):
+        load_runs([tmp_path])
+
+
+def test_provenance_fields_do_not_keep_runs_apart(tmp_path: Path) -> None:
+    _save(tmp_path, "sad", "T1_R1", 0, fields={"lcdbench_code": "a", "lcdbench_commit": "c1"})
+    _save(tmp_path, "sad", "T1_R1", 1, fields={"lcdbench_code": "b", "lcdbench_commit": "c2"})
+    agg = aggregate(long_table(load_runs([tmp_path])))
+    assert agg["n_seeds"].tolist() == [2]
+
+
+def test_one_row_on_two_datasets_is_two_cells_not_an_error(tmp_path: Path) -> None:
+    _save(tmp_path, "sad", "T1_R1", 0, "sim", 0.2)
+    _save(tmp_path, "sad", "T1_R1", 0, REAL, 0.8)
+    agg = aggregate(long_table(load_runs([tmp_path])))
+    assert sorted(zip(agg["dataset"], agg["n_seeds"], agg["recall_paper_mean"])) == [(REAL, 1, 0.8), ("sim", 1, 0.2)]
+
+
+# -- timings ----------------------------------------------------------------------------------
+def _machine(cpu: str | None = CPU, n: int = 2) -> dict[str, Any]:
+    m = {"node": "h", "machine": "x86_64", "processor": "x86_64", "cpu_count": n, "python": "3.11"}
+    if cpu:
+        m["cpu_model"] = cpu
+    return m
+
+
+def _t(describe: float | None, mapping: float | None, cached: list[str] | None, threads: int | None = 2,
+       batch: int | None = 512, compile_ms: Any = None, **more: Any) -> dict[str, Any]:
+    t = {"descriptor_ms_per_frame": describe, "mapping_ms_per_frame": mapping, "scan_ms_per_frame": more.pop("scan", None),
+         "cut_ms_per_frame": more.pop("cut", None), "matching_ms_total": 30.0, **more}
+    for k, v in (("stages_cached", cached), ("threads", threads), ("batch", batch), ("compile_ms", compile_ms)):
+        if v is not None:
+            t[k] = v
+    return t
+
+
+def _spread(values: list[float], n_runs: int) -> str:
+    """Median, (min–max; k of n runs) as the timing table prints a cell, computed here."""
+    s = sorted(values)
+    med = s[len(s) // 2] if len(s) % 2 else (s[len(s) // 2 - 1] + s[len(s) // 2]) / 2
+    notes = ([f"{s[0]:.2f}–{s[-1]:.2f}"] if len(s) > 1 else []) + ([f"{len(s)} of {n_runs} runs"] if len(s) < n_runs else [])
+    return f"{med:.2f}" + (f" ({'; '.join(notes)})" if notes else "")
+
+
+def test_timing_table_cell_by_cell(tmp_path: Path) -> None:
+    hw = f"{CPU}, 2 logical CPUs"
+    # sad: maps measured under T1_R1, taken from the cache under T10_R1.5 (whose stale figure is
+    # still in the file and must not be shown); describe measured in all three runs
+    _save(tmp_path, "sad", "T1_R1", 0, timings=_t(0.10, 5.0, [], scan=20.0, cut=1.0, compile_ms={"describe": 30.0}),
+          machine=_machine())
+    _save(tmp_path, "sad", "T1_R1", 1, timings=_t(0.30, 7.0, [], scan=22.0, cut=1.5, compile_ms={"describe": 10.0,
+                                                                                                   "matching": 5.0}),
+          machine=_machine())
+    _save(tmp_path, "sad", "T10_R1.5", 0, timings=_t(0.14, 99.0, ["scan", "mapping", "cut"], scan=99.0, cut=99.0,
+                                                     compile_ms={}), machine=_machine())
+    # mix: every stage but describe cached; one run with other threads is a row of its own
+    _save(tmp_path, "mix", "T1_R1", 0, timings=_t(2.0, None, ["scan", "mapping", "cut"]), machine=_machine())
+    _save(tmp_path, "mix", "T10_R1.5", 0, timings=_t(2.4, None, ["scan", "mapping", "cut"]), machine=_machine())
+    _save(tmp_path, "mix", "T10_R1.5", 1, timings=_t(1.0, None, ["scan", "mapping", "cut"], threads=1),
+          machine=_machine())
+    # 3d: old runs (no stages_cached, batch, threads, CPU model); maps from the cache in one
+    _save(tmp_path, "3d", "T1_R1", 0, timings=_t(0.5, 4.0, None, threads=None, batch=None, maps_from_cache=True),
+          machine=_machine(None, 8))
+    _save(tmp_path, "3d", "T1_R1", 1, timings=_t(0.7, 6.0, None, threads=None, batch=None, maps_from_cache=False),
+          machine=_machine(None, 8))
+    text = make_report([tmp_path], tmp_path / "r.md", figures=False).read_text()
+    section = _section(text, "Timings, ms per frame (Table III)")
+    header, rows = _table(section)
+    assert header == ["network", "CPU", "batch", "threads", "runs", "scan", "mapping", "cut (part of mapping)",
+                      "describe", "JIT warm-up, ms"]
+    want = [
+        ["sad", hw, "512", "2", "3", _spread([20.0, 22.0], 3), _spread([5.0, 7.0], 3), _spread([1.0, 1.5], 3),
+         _spread([0.10, 0.30, 0.14], 3), _spread([30.0, 15.0, 0.0], 3)],
+        ["3d", "CPU model not recorded, 8 logical CPUs", "not recorded", "not recorded", "2",
+         "n/a", f"{_spread([6.0], 2)} †", "n/a", f"{_spread([0.5, 0.7], 2)} †", "not recorded"],
+        ["mix", hw, "512", "1", "1", "cached", "cached", "cached", _spread([1.0], 1), "not recorded"],
+        ["mix", hw, "512", "2", "2", "cached", "cached", "cached", _spread([2.0, 2.4], 2), "not recorded"],
+    ]
+    assert rows == want
+    assert "99.00" not in section
+    assert "† Unknown: old run. 2 of these 8 runs" in section
+    assert "`not recorded`: runs from before lcdbench recorded the batch and thread count." in section
+    # the per-protocol aggregate never carries a cached figure either
+    agg = aggregate(long_table(load_runs([tmp_path]))).set_index(["descriptor", "protocol"])
+    assert np.isnan(agg.loc[("sad · seqslam", "T10_R1.5"), "mapping_ms_per_frame_mean"])
+    assert agg.loc[("sad · seqslam", "T1_R1"), "mapping_ms_per_frame_mean"] == statistics.mean([5.0, 7.0])
+
+
+def test_new_runs_have_no_old_run_footnote(tmp_path: Path) -> None:
+    _save(tmp_path, "sad", "T1_R1", 0, timings=_t(0.1, 5.0, [], compile_ms={"describe": 3.0}), machine=_machine())
+    section = _section(make_report([tmp_path], tmp_path / "r.md", figures=False).read_text(),
+                       "Timings, ms per frame (Table III)")
+    assert "†" not in section and "not recorded" not in section.replace("JIT warm-up", "")
