@@ -267,3 +267,18 @@ def test_new_runs_have_no_old_run_footnote(tmp_path: Path) -> None:
     section = _section(make_report([tmp_path], tmp_path / "r.md", figures=False).read_text(),
                        "Timings, ms per frame (Table III)")
     assert "†" not in section and "not recorded" not in section.replace("JIT warm-up", "")
+
+
+def test_cost_of_rotation_search_shows_cached_stages(tmp_path: Path) -> None:
+    _save(tmp_path, "sad", "T1_R1", 0, timings=_t(0.1, 2.0, [], cut=0.5, query_describe_ms_per_frame=1.0))
+    k48 = _save(tmp_path, "sad", "T1_R1", 1, timings=_t(3.0, None, ["scan", "mapping", "cut"],
+                                                         query_describe_ms_per_frame=48.0))
+    d = json.loads((k48 / "result.json").read_text())
+    d["rotations"] = d["config"]["rotations"] = 48
+    (k48 / "result.json").write_text(json.dumps(d))
+    text = make_report([tmp_path], tmp_path / "r.md", figures=False).read_text()
+    header, rows = _table(_section(text, "Cost of rotation search"))
+    assert header[2:] == ["mapping", "cuts", "describing queries", "matching", "total", "vs K = 1", "runs"]
+    match = f"{30.0 / N:.2f}"
+    assert rows == [["sad · seqslam", "1", "2.00", "0.50", "1.00", match, f"{2.0 + 1.0 + 30.0 / N:.2f}", "1.00×", "1"],
+                    ["sad K=48 · seqslam", "48", "cached", "cached", "48.00", match, "n/a (cached stages)", "—", "1"]]
