@@ -1,175 +1,91 @@
-"""Frames, sequences and datasets: what every data loader yields (DESIGN.md, Dataset)."""
+"""Sequence helpers: frame slices, timing, read-ahead, pose and array digests. The dataset
+contract itself (`Sequence`, `Dataset`, ...) lives in `lcdbench.dataset` and is re-exported here."""
 
 from __future__ import annotations
 
 import hashlib
-import logging
-from abc import ABC, abstractmethod
 from collections.abc import Iterator
-from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-log = logging.getLogger(__name__)
+from .dataset import (Dataset, DropCounter, Frame, RecordingDataset, RecordingSequence, Sequence,
+                      drop_invalid_points)
 
-@dataclass(frozen=True)
-class Frame:
-    """One LiDAR scan: points (N, 4) float32 x, y, z, intensity in the sensor frame,
-    the 4x4 sensor-to-world pose and the timestamp in seconds."""
+__all__ = ["Dataset", "DropCounter", "Frame", "HeadSequence", "RecordingDataset", "RecordingSequence", "Sequence",
+           "SlicedSequence", "TimedSequence", "drop_invalid_points", "dropped_points", "frame_slice", "hash_arrays",
+           "iter_points", "pose_xy_yaw"]
 
-    index: int
-    points: np.ndarray
-    pose: np.ndarray
-    timestamp: float
+class SlicedSequence(Sequence):
+    """The frames `frames` (a slice: start, stop, step >= 1) of another sequence; frame i here
+    is frame `start + i * step` there. Its identity is the base's with `[start:stop:step]`,
+    `[:stop]` for a head (as HeadSequence always wrote it)."""
 
-
-class Sequence(ABC):
-    """An ordered, lazily read run of frames with known sensor-to-world poses."""
-
-    #: Sequence id, e.g. "00".
-    id: str
-
-    @property
-    @abstractmethod
-    def poses(self) -> np.ndarray:
-        """All sensor-to-world poses, (n, 4, 4) float64, without reading any scan."""
-
-    @property
-    @abstractmethod
-    def times(self) -> np.ndarray:
-        """Timestamps in seconds, (n,) float64."""
-
-    @abstractmethod
-    def points(self, i: int) -> np.ndarray:
-        """Scan i as (N, 4) float32 in the sensor frame (non-finite points already dropped)."""
-
-    @abstractmethod
-    def identity(self) -> str:
-        """A string that changes whenever the scans or poses change (used in cache keys)."""
-
-    #: Whether `points` may be called from several threads at once (iter_points reads ahead).
-    concurrent_points: bool = False
-
-    def __len__(self) -> int:
-        return int(self.poses.shape[0])
-
-    def frame(self, i: int) -> Frame:
-        """Frame i with its points, pose and timestamp."""
-        return Frame(i, self.points(i), self.poses[i], float(self.times[i]))
-
-    def __iter__(self) -> Iterator[Frame]:
-        for i in range(len(self)):
-            yield self.frame(i)
-
-
-class Dataset(ABC):
-    """A dataset plugin: a named source of sequences.
-
-    Built from the `--dataset` spec: `name` or `name:ARG` (e.g. `kitti:/data/kitti/dataset`);
-    ARG reaches the constructor as `arg`.
-    """
-
-    #: Registry name, e.g. "sim" or "kitti".
-    name: str = ""
-    #: True for simulated data: every table and figure made from it says SIMULATED.
-    simulated: bool = False
-
-    def __init__(self, arg: str | None = None) -> None:
-        self.arg = arg
-
-    @abstractmethod
-    def sequences(self) -> list[str]:
-        """The ids of the sequences available."""
-
-    @abstractmethod
-    def open(self, sequence: str) -> Sequence:
-        """Open one sequence lazily; raises DataError naming the file when it cannot."""
-
-    def spec(self) -> str:
-        """The dataset spec that recreates this dataset (`name` or `name:arg`)."""
-        return self.name if self.arg is None else f"{self.name}:{self.arg}"
-
-
-class RecordingDataset(Dataset):
-    """A dataset of recordings, each one sequence (a folder of scans, a bag): subclasses list
-    them in `members()` (sequence id -> path) and open one with `open_member`."""
-
-    def describe(self) -> str:
-        """The dataset as an error message names it."""
-        return f"{self.name} dataset {self.arg}"
-
-    @abstractmethod
-    def members(self) -> dict[str, Path]:
-        """Sequence id -> the recording's path, in order."""
-
-    @abstractmethod
-    def open_member(self, path: Path, sequence: str) -> Sequence:
-        """Open the recording at `path` as sequence `sequence`."""
-
-    def sequences(self) -> list[str]:
-        return list(self.members())
-
-    def default_sequences(self) -> list[str]:
-        """Every recording (the protocol's test sequence ids mean nothing here)."""
-        return self.sequences()
-
-    def open(self, sequence: str) -> Sequence:
+    def __init__(self, base: Sequence, frames: slice) -> None:
         from .errors import ConfigError
 
-        members = self.members()
-        if sequence not in members:
-            raise ConfigError(f"{self.describe()} has no sequence {sequence!r}; known: {', '.join(members)}")
-        return self.open_member(members[sequence], sequence)
-
-
-class HeadSequence(Sequence):
-    """The first `n` frames of another sequence (quick runs and tests)."""
-
-    def __init__(self, base: Sequence, n: int) -> None:
+        if frames.step is not None and frames.step < 1:
+            raise ConfigError(f"frame slice step must be >= 1, got {frames.step}")
         self.base = base
-        self.n = min(int(n), len(base))
         self.id = base.id
+        r = range(len(base))[frames]
+        # one form for one set of frames: stop just past the last one, step 1 when one frame
+        self.range = range(r.start, r[-1] + 1, r.step if len(r) > 1 else 1) if r else range(0)
+        self.start, self.stop, self.step = self.range.start, self.range.stop, self.range.step
 
     @property
     def poses(self) -> np.ndarray:
-        return self.base.poses[: self.n]
+        return self.base.poses[self.start : self.stop : self.step]
 
     @property
     def times(self) -> np.ndarray:
-        return self.base.times[: self.n]
+        return self.base.times[self.start : self.stop : self.step]
+
+    def __len__(self) -> int:
+        return len(self.range)
 
     def points(self, i: int) -> np.ndarray:
-        if not 0 <= i < self.n:
+        if not 0 <= i < len(self.range):
             raise IndexError(i)
-        return self.base.points(i)
+        return self.base.points(self.range[i])
 
     def identity(self) -> str:
-        return f"{self.base.identity()}[:{self.n}]"
+        if self.start == 0 and self.step == 1:
+            return f"{self.base.identity()}[:{self.stop}]"
+        return f"{self.base.identity()}[{self.start}:{self.stop}:{self.step}]"
 
     @property
     def concurrent_points(self) -> bool:  # type: ignore[override]
         return self.base.concurrent_points
 
 
-class DropCounter:
-    """Bookkeeping of the non-finite points a reader drops: `dropped_points` in all,
-    `dropped_by_frame` per frame (a frame read twice counts once)."""
+class HeadSequence(SlicedSequence):
+    """The first `n` frames of another sequence (quick runs and tests)."""
 
-    dropped_points: int = 0
-    dropped_by_frame: dict[int, int]
+    def __init__(self, base: Sequence, n: int) -> None:
+        super().__init__(base, slice(0, max(0, int(n))))
+        self.n = len(self)
 
-    def count_dropped(self, i: int, dropped: int, where: str) -> None:
-        """Record `dropped` points of frame `i` (read from `where`) and log it once per frame."""
-        if not dropped:
-            return
-        if not hasattr(self, "dropped_by_frame"):
-            self.dropped_by_frame = {}
-        if i in self.dropped_by_frame:
-            return
-        self.dropped_by_frame[i] = dropped
-        self.dropped_points += dropped
-        log.warning("%s: dropped %d non-finite points (%d so far)", where, dropped, self.dropped_points)
+
+def frame_slice(text: str) -> slice:
+    """`--frames` as a slice: `N` (the first N frames) or `START:STOP[:STEP]` (Python slice
+    syntax, parts optional, step >= 1); ConfigError otherwise."""
+    from .errors import ConfigError
+
+    parts = text.strip().split(":")
+    try:
+        vals = [int(p) if p.strip() else None for p in parts]
+    except ValueError:
+        raise ConfigError(f"--frames {text!r}: expected N or START:STOP[:STEP] (integers)") from None
+    if len(vals) == 1:
+        if vals[0] is None or vals[0] < 0:
+            raise ConfigError(f"--frames {text!r}: expected a frame count >= 0")
+        return slice(0, vals[0])
+    if len(vals) > 3:
+        raise ConfigError(f"--frames {text!r}: expected N or START:STOP[:STEP]")
+    s = slice(*vals)
+    if s.step is not None and s.step < 1:
+        raise ConfigError(f"--frames {text!r}: the step must be >= 1")
+    return s
 
 
 def dropped_points(seq: Sequence) -> int:

@@ -180,7 +180,8 @@ def test_kitti_camera_poses_with_calib(frames: Frames, tmp_path: Path) -> None:
     write_kitti(d / "poses.txt", lidar_to_camera(few.poses, SIM_CALIB["Tr"]))
     write_calib(d / "calib.txt", SIM_CALIB)
     np.testing.assert_allclose(FolderDataset(f"{d},calib=calib.txt").open("d").poses, few.poses, atol=1e-9)
-    assert np.abs(FolderDataset(str(d)).open("d").poses - few.poses).max() > 0.01  # without: camera poses
+    np.testing.assert_allclose(FolderDataset(str(d)).open("d").poses, few.poses, atol=1e-9)  # calib.txt beside
+    assert np.abs(FolderDataset(f"{d},frame=lidar").open("d").poses - few.poses).max() > 0.01  # as given: camera poses
 
 
 def test_truncated_ply_names_the_file(frames: Frames, tmp_path: Path) -> None:

@@ -13,52 +13,39 @@ scans without a pose are dropped and counted. Options:
     poses=FILE|odometry   the trajectory (default poses.txt); `odometry`: KISS-ICP (drifts!)
     format=auto|kitti|tum the trajectory's format (default: detected)
     times=FILE            scan timestamps (default times.txt when present)
-    calib=FILE            a KITTI calib.txt: KITTI camera poses become LiDAR poses with its Tr
+    calib=FILE            a KITTI calib.txt: camera poses become LiDAR poses with its Tr (default:
+                          calib.txt beside a KITTI-format poses file, when there is one)
+    frame=auto|camera|lidar  the poses' frame (auto: KITTI-format poses that look like camera
+                          poses with no calib are an error; lidar: as given, no calib; camera:
+                          a calib is required); TUM poses are taken as given
     tolerance=SECONDS     pairing tolerance (default poses.POSE_TOLERANCE_S)
 """
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import os
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigError, DataError
-from ..frames import DropCounter, RecordingDataset, Sequence
+from ..dataset import RecordingDataset, RecordingSequence, file_stats, options_key
+from ..errors import DataError
 from . import poses as P
 from .scan_files import SCAN_EXTENSIONS, read_scan
+from .spec import split_spec
+
+__all__ = ["FOLDER_OPTIONS", "FolderDataset", "ScanFolderSequence", "scan_files", "split_spec", "times_from_names"]
 
 log = logging.getLogger(__name__)
 
 
 FOLDER_OPTIONS: dict[str, Any] = {"poses": "poses.txt", "format": "auto", "times": None, "calib": None,
-                                  "tolerance": P.POSE_TOLERANCE_S}
-
-
-def split_spec(what: str, arg: str | None, known: dict[str, Any]) -> tuple[Path, dict[str, Any]]:
-    """`PATH[,KEY=VALUE...]` into the path and the options merged over `known`'s defaults."""
-    if not arg:
-        raise ConfigError(f"{what} dataset needs a path: --dataset {what}:PATH[,KEY=VALUE...]")
-    path, *items = arg.split(",")
-    opts = dict(known)
-    for item in items:
-        key, sep, val = item.partition("=")
-        key = key.strip()
-        if not sep or key not in known:
-            raise ConfigError(f"{what} dataset: unknown option {item!r} (known: {', '.join(known)})")
-        opts[key] = val.strip()
-    if opts.get("tolerance") is not None:
-        try:
-            opts["tolerance"] = float(opts["tolerance"])
-        except ValueError:
-            raise ConfigError(f"{what} dataset: tolerance must be a number of seconds, got {opts['tolerance']!r}") from None
-        if not opts["tolerance"] >= 0:
-            raise ConfigError(f"{what} dataset: tolerance must be >= 0")
-    return Path(path).expanduser(), opts
+                                  "tolerance": P.POSE_TOLERANCE_S, "frame": "auto"}
+#: Options added after the first release, at their defaults left out of a sequence's identity.
+ADDED_OPTIONS: dict[str, Any] = {"frame": "auto"}
 
 
 # -- the sequence -------------------------------------------------------------------------
@@ -88,15 +75,17 @@ def times_from_names(files: list[Path]) -> np.ndarray | None:
     return times if len(times) and np.all(np.diff(times) > 0) else None
 
 
-class ScanFolderSequence(DropCounter, Sequence):
+class ScanFolderSequence(RecordingSequence):
     """One folder of scans with its trajectory, read lazily (scans on demand).
 
-    `dropped_points` counts non-finite points dropped so far, `unposed_scans` the scans dropped
+    `dropped_points` counts invalid points dropped so far, `unposed_scans` the scans dropped
     for want of a pose; `notes` is what a run records about where the poses came from.
     """
 
+    kind = "folder"
+
     def __init__(self, folder: Path, seq_id: str, opts: dict[str, Any]) -> None:
-        self.id = seq_id
+        super().__init__(seq_id)
         self.dir = folder
         self.opts = opts
         files = scan_files(folder)
@@ -114,61 +103,43 @@ class ScanFolderSequence(DropCounter, Sequence):
             self._paths[1] = times_path
         else:
             scan_times = times_from_names(files)
-        self.dropped_points = 0
-        self.dropped_by_frame: dict[int, int] = {}
-        self.notes: dict[str, Any] = {"scans": len(files)}
+        self.notes["scans"] = len(files)
+        self.calib_file: Path | None = None
         if opts["poses"] == "odometry":
             from .odometry import OdometryPoses
 
             self.files = files
             self._times = scan_times if scan_times is not None else np.arange(len(files)) * P.DEFAULT_PERIOD_S
             self._odometry = OdometryPoses(self)
-            self._poses = None
             self.unposed_scans = 0
             self.notes.update(self._odometry.notes())
             return
-        traj = P.read_trajectory(self._paths[0], opts["format"])
-        if opts["calib"]:
-            from .kitti import camera_to_lidar, read_calib
+        from .pose_frames import to_lidar_frame
 
-            traj.poses = camera_to_lidar(traj.poses, read_calib(folder / opts["calib"])["Tr"])
+        traj = P.read_trajectory(self._paths[0], opts["format"])
+        self.calib_file = to_lidar_frame(traj, folder / opts["calib"] if opts["calib"] else None, opts["frame"])
         poses, times, keep = P.attach_poses(str(folder), scan_times, traj, len(files), opts["tolerance"])
         self.files = [files[k] for k in keep]
         self._poses, self._times = poses, times
         self.unposed_scans = len(files) - len(keep)
         self.notes.update(pose_source=f"{self._paths[0].name} ({traj.format})", unposed_scans=self.unposed_scans)
+        if self.calib_file is not None:
+            self.notes["calib"] = str(self.calib_file)
 
-    @property
-    def poses(self) -> np.ndarray:
-        if self._poses is None:
-            self._poses = self._odometry.poses()
-        return self._poses
+    def read_points(self, i: int) -> tuple[np.ndarray, int]:
+        return read_scan(self.files[i])
 
-    @property
-    def times(self) -> np.ndarray:
-        return self._times
+    def scan_name(self, i: int) -> str:
+        return f"{self.files[i]} (sequence {self.id})"
 
-    def __len__(self) -> int:
-        return len(self.files)
-
-    def points(self, i: int) -> np.ndarray:
-        pts, dropped = read_scan(self.files[i])
-        if dropped:
-            i %= len(self)
-            self.count_dropped(i, dropped, f"{self.files[i]} (sequence {self.id})")
-        return pts
-
-    def identity(self) -> str:
-        h = hashlib.sha256(repr(sorted((k, str(v)) for k, v in self.opts.items())).encode())
-        for f in self.files:
-            st = f.stat()
-            h.update(f"{f.name}:{st.st_size}:{st.st_mtime_ns};".encode())
+    def identity_chunks(self) -> Iterable[bytes]:
+        yield options_key(self.opts, ADDED_OPTIONS)
+        yield "".join(s + ";" for s in file_stats(self.files)).encode()
         for p in self._paths:
             if p is not None:
-                h.update(p.read_bytes())
-        if self.opts["calib"]:
-            h.update((self.dir / self.opts["calib"]).read_bytes())
-        return "folder-" + h.hexdigest()[:16]
+                yield p.read_bytes()
+        if self.calib_file is not None:
+            yield self.calib_file.read_bytes()
 
 
 class FolderDataset(RecordingDataset):

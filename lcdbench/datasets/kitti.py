@@ -11,7 +11,6 @@ first frame's LiDAR frame, so z is up and x-y is the ground plane.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import os
 from collections.abc import Iterable
@@ -19,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..dataset import Dataset, RecordingSequence, Sequence, drop_invalid_points, file_stats
 from ..errors import DataError
-from ..frames import Dataset, DropCounter, Sequence
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +38,8 @@ SIM_CALIB: dict[str, np.ndarray] = {
 
 # -- readers ------------------------------------------------------------------------------
 def read_bin(path: str | Path) -> tuple[np.ndarray, int]:
-    """A velodyne scan (N, 4) float32 without its non-finite points, and how many were dropped."""
+    """A velodyne scan (N, 4) float32 without its invalid points (non-finite or beyond
+    MAX_RANGE_M: `drop_invalid_points`), and how many were dropped."""
     path = Path(path)
     try:
         size = path.stat().st_size
@@ -47,11 +47,7 @@ def read_bin(path: str | Path) -> tuple[np.ndarray, int]:
         raise DataError(f"{path}: cannot read scan ({e.strerror})") from None
     if size % POINT_BYTES:
         raise DataError(f"{path}: size {size} bytes is not a multiple of {POINT_BYTES} (truncated scan?)")
-    pts = np.fromfile(path, dtype="<f4").reshape(-1, 4)
-    ok = np.isfinite(pts).all(axis=1)
-    dropped = int(len(pts) - ok.sum())
-    if dropped:
-        pts = pts[ok]
+    pts, dropped = drop_invalid_points(np.fromfile(path, dtype="<f4").reshape(-1, 4))
     return np.ascontiguousarray(pts, dtype=np.float32), dropped
 
 
@@ -128,14 +124,16 @@ def lidar_to_camera(lidar_poses: np.ndarray, tr: np.ndarray) -> np.ndarray:
 
 
 # -- the dataset --------------------------------------------------------------------------
-class KittiSequence(DropCounter, Sequence):
+class KittiSequence(RecordingSequence):
     """One sequence of the KITTI odometry layout, read lazily (only file names at open).
 
-    `dropped_points` counts the non-finite points dropped so far (per frame in `dropped_by_frame`).
+    `dropped_points` counts the invalid points dropped so far (per frame in `dropped_by_frame`).
     """
 
+    kind = "kitti"
+
     def __init__(self, root: str | Path, seq_id: str) -> None:
-        self.id = seq_id
+        super().__init__(seq_id)
         self.root = Path(root)
         self.dir = self.root / "sequences" / seq_id
         vel = self.dir / "velodyne"
@@ -155,32 +153,17 @@ class KittiSequence(DropCounter, Sequence):
             raise DataError(f"{self.times_path}: {len(times)} timestamps but {n} scans in {vel}")
         self._poses = camera_to_lidar(cam, self.calib["Tr"])
         self._times = times
-        self.dropped_points = 0
-        self.dropped_by_frame: dict[int, int] = {}
 
-    @property
-    def poses(self) -> np.ndarray:
-        return self._poses
+    def read_points(self, i: int) -> tuple[np.ndarray, int]:
+        return read_bin(self.files[i])
 
-    @property
-    def times(self) -> np.ndarray:
-        return self._times
+    def scan_name(self, i: int) -> str:
+        return f"{self.files[i]} (sequence {self.id})"
 
-    def points(self, i: int) -> np.ndarray:
-        pts, dropped = read_bin(self.files[i])
-        if dropped:
-            i %= len(self)
-            self.count_dropped(i, dropped, f"{self.files[i]} (sequence {self.id})")
-        return pts
-
-    def identity(self) -> str:
-        h = hashlib.sha256()
-        for f in self.files:
-            st = f.stat()
-            h.update(f"{f.name}:{st.st_size}:{st.st_mtime_ns};".encode())
+    def identity_chunks(self) -> Iterable[bytes]:
+        yield "".join(s + ";" for s in file_stats(self.files)).encode()
         for p in (self.calib_path, self.poses_path, self.times_path):
-            h.update(p.read_bytes())
-        return "kitti-" + h.hexdigest()[:16]
+            yield p.read_bytes()
 
 
 class KittiDataset(Dataset):

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError, DataError
-from ..frames import Sequence
+from ..dataset import Sequence
 
 log = logging.getLogger(__name__)
 

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from ..dataset import drop_invalid_points
 from ..errors import DataError
 from . import poses as P
 
@@ -26,8 +27,8 @@ def transform_matrix(t: Any, q: Any) -> np.ndarray:
 
 
 def cloud_points(msg: Any, where: str) -> tuple[np.ndarray, int]:
-    """x, y, z, intensity (N, 4) float32 of a PointCloud2 message without non-finite points,
-    and how many were dropped."""
+    """x, y, z, intensity (N, 4) float32 of a PointCloud2 message without invalid points
+    (non-finite or beyond MAX_RANGE_M: `drop_invalid_points`), and how many were dropped."""
     fields = {f.name: f for f in msg.fields}
     missing = [k for k in "xyz" if k not in fields]
     if missing:
@@ -49,9 +50,7 @@ def cloud_points(msg: Any, where: str) -> tuple[np.ndarray, int]:
     pts = np.zeros((len(arr), 4), dtype=np.float32)
     for k, name in enumerate(names):
         pts[:, k] = arr[name]
-    ok = np.isfinite(pts).all(axis=1)
-    dropped = int(len(pts) - ok.sum())
-    return (np.ascontiguousarray(pts[ok]) if dropped else pts), dropped
+    return drop_invalid_points(pts)
 
 
 @dataclass

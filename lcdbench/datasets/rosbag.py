@@ -12,6 +12,9 @@ folder of such bags: one bag is one sequence, named after the bag. Options:
                        odometry: KISS-ICP over the scans (drifts; not ground truth)
     world_frame=FRAME  with poses=tf: the fixed frame (default: the root of the TF tree)
     tolerance=SECONDS  scan-pose pairing tolerance (default poses.POSE_TOLERANCE_S)
+    calib=FILE         with poses=FILE: a KITTI calib.txt (relative to the bag) turning camera
+                       poses into LiDAR poses (default: calib.txt beside a KITTI-format FILE)
+    frame=auto|camera|lidar  with poses=FILE: the poses' frame, as for the folder dataset
 
 Scans are stamped by their header; poses are paired with them by timestamp
 (lcdbench.datasets.poses.pair_poses: interpolated between poses within the tolerance, else the
@@ -23,25 +26,27 @@ absent) are read from organised or unorganised clouds; non-finite points are dro
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import os
 import threading
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..errors import ConfigError, DataError
-from ..frames import DropCounter, RecordingDataset, Sequence
+from ..dataset import RecordingDataset, RecordingSequence, file_stats, options_key
 from . import poses as P
-from .folder import split_spec
+from .spec import split_spec
 from .ros_messages import TFTree, cloud_points, stamp, transform_matrix
 
 log = logging.getLogger(__name__)
 
 ROSBAG_OPTIONS: dict[str, Any] = {"topic": None, "poses": None, "world_frame": None,
-                                  "tolerance": P.POSE_TOLERANCE_S}
+                                  "tolerance": P.POSE_TOLERANCE_S, "calib": None, "frame": "auto"}
+#: Options added after the first release, at their defaults left out of a sequence's identity.
+ADDED_OPTIONS: dict[str, Any] = {"calib": None, "frame": "auto"}
 CLOUD_TYPE = "sensor_msgs/msg/PointCloud2"
 POSE_TYPES = ("nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped")
 TF_TOPICS = ("/tf", "/tf_static")
@@ -72,15 +77,17 @@ def _bag_files(path: Path) -> list[Path]:
     return [path] if path.is_file() else [p for p in sorted(path.iterdir()) if p.suffix in (".db3", ".mcap")]
 
 
-class BagSequence(DropCounter, Sequence):
+class BagSequence(RecordingSequence):
     """One bag as a sequence: the scan index and poses are read at open, scans on demand."""
 
+    kind = "rosbag"
+
     def __init__(self, bag: Path, seq_id: str, opts: dict[str, Any]) -> None:
-        self.id = seq_id
+        super().__init__(seq_id)
         self.bag = bag
         self.opts = opts
-        self.dropped_points = 0
-        self.dropped_by_frame: dict[int, int] = {}
+        self.pose_file: Path | None = None
+        self.calib_file: Path | None = None
         self._reader = None
         self._lock = threading.Lock()
         self._index()
@@ -126,9 +133,12 @@ class BagSequence(DropCounter, Sequence):
                 raise DataError(f"{self.bag}: topic {topic} {what} (PointCloud2 topics: {', '.join(clouds) or 'none'})")
             self.topic = topic
             scan_times, self._logtimes, self.sensor_frame = self._cloud_index(reader, topic)
-            self.notes: dict[str, Any] = {"scans": len(scan_times), "topic": topic}
-            self._poses: np.ndarray | None = None
+            self.notes.update(scans=len(scan_times), topic=topic)
             src = self.opts["poses"]
+            if src in (None, "tf", "odometry") or src in topics:
+                for key in ADDED_OPTIONS:
+                    if self.opts[key] != ADDED_OPTIONS[key]:
+                        raise ConfigError(f"{self.bag}: {key}= applies to poses=FILE only")
             if src == "odometry":
                 from .odometry import OdometryPoses
 
@@ -176,11 +186,7 @@ class BagSequence(DropCounter, Sequence):
         return out
 
     def _file_stats(self) -> list[str]:
-        out = []
-        for f in _bag_files(self.bag):
-            st = f.stat()
-            out.append(f"{f.name}:{st.st_size}:{st.st_mtime_ns}")
-        return out
+        return file_stats(_bag_files(self.bag))
 
     def _pose_source(self, reader, src: str | None, by_type: dict[str, list[str]], topics: list[str],
                      scan_times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -204,9 +210,16 @@ class BagSequence(DropCounter, Sequence):
         if not path.exists():
             raise DataError(f"{self.bag}: pose source {src} is neither a topic of the bag nor a file "
                             f"(pose topics: {', '.join(pose_topics) or 'none'})")
+        from .pose_frames import to_lidar_frame
+
         self.pose_file = path
         self.notes["pose_source"] = f"{path.name} (file)"
-        return P.attach_poses(f"{self.bag} {self.topic}", scan_times, P.read_trajectory(path), len(scan_times), tol)
+        traj = P.read_trajectory(path)
+        calib = self.opts["calib"]
+        self.calib_file = to_lidar_frame(traj, self.bag.parent / calib if calib else None, self.opts["frame"])
+        if self.calib_file is not None:
+            self.notes["calib"] = str(self.calib_file)
+        return P.attach_poses(f"{self.bag} {self.topic}", scan_times, traj, len(scan_times), tol)
 
     def _read_tf(self, reader) -> TFTree:
         tf = TFTree()
@@ -269,21 +282,7 @@ class BagSequence(DropCounter, Sequence):
         return poses, scan_times[keep], keep
 
     # -- the Sequence interface ----------------------------------------------------------------
-    @property
-    def poses(self) -> np.ndarray:
-        if self._poses is None:
-            self._poses = self._odometry.poses()
-        return self._poses
-
-    @property
-    def times(self) -> np.ndarray:
-        return self._times
-
-    def __len__(self) -> int:
-        return len(self._logtimes)
-
-    def points(self, i: int) -> np.ndarray:
-        i = range(len(self))[i]
+    def read_points(self, i: int) -> tuple[np.ndarray, int]:
         t = int(self._logtimes[i])
         with self._lock:
             if self._reader is None:
@@ -295,16 +294,17 @@ class BagSequence(DropCounter, Sequence):
                     msg = m
         if msg is None:
             raise DataError(f"{self.bag}: scan {i} of {self.topic} (log time {t}) could not be read again")
-        pts, dropped = cloud_points(msg, f"{self.bag} {self.topic} scan {i}")
-        self.count_dropped(i, dropped, f"{self.bag} {self.topic} scan {i}")
-        return pts
+        return cloud_points(msg, self.scan_name(i))
 
-    def identity(self) -> str:
-        h = hashlib.sha256(repr(sorted((k, str(v)) for k, v in self.opts.items())).encode())
-        h.update(";".join(self._file_stats()).encode())
-        if getattr(self, "pose_file", None) is not None:
-            h.update(self.pose_file.read_bytes())
-        return "rosbag-" + h.hexdigest()[:16]
+    def scan_name(self, i: int) -> str:
+        return f"{self.bag} {self.topic} scan {i}"
+
+    def identity_chunks(self) -> Iterable[bytes]:
+        yield options_key(self.opts, ADDED_OPTIONS)
+        yield ";".join(self._file_stats()).encode()
+        for p in (self.pose_file, self.calib_file):
+            if p is not None:
+                yield p.read_bytes()
 
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)

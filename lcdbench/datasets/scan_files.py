@@ -1,5 +1,6 @@
 """Reading one scan file: `.pcd` (pypcd4, else Open3D), `.ply` (ascii or binary), KITTI `.bin`,
-`.npy`, as (N, 4) float32 x, y, z, intensity without non-finite points (dropped and counted)."""
+`.npy`, as (N, 4) float32 x, y, z, intensity without invalid points (non-finite or farther than
+`lcdbench.dataset.MAX_RANGE_M`: dropped and counted)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..dataset import drop_invalid_points
 from ..errors import DataError
 
 SCAN_EXTENSIONS = (".pcd", ".ply", ".bin", ".npy")
@@ -18,9 +20,7 @@ def _finite_xyzi(path: Path, xyz: np.ndarray, intensity: np.ndarray | None) -> t
     pts[:, :3] = xyz
     if intensity is not None:
         pts[:, 3] = np.asarray(intensity, dtype=np.float32).reshape(n)
-    ok = np.isfinite(pts).all(axis=1)
-    dropped = int(n - ok.sum())
-    return (np.ascontiguousarray(pts[ok]) if dropped else pts), dropped
+    return drop_invalid_points(pts)
 
 
 def _read_npy(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
@@ -121,7 +121,7 @@ def _read_open3d(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
 
 def read_scan(path: str | Path) -> tuple[np.ndarray, int]:
     """A scan file (.pcd, .ply, .bin, .npy) as (N, 4) float32 x, y, z, intensity without its
-    non-finite points, and how many were dropped. Intensity is 0 where the file has none."""
+    invalid points (non-finite or beyond MAX_RANGE_M), and how many were dropped. Intensity is 0 where the file has none."""
     from .kitti import read_bin
 
     path = Path(path)
