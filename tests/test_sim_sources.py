@@ -1,5 +1,6 @@
-"""lcdbench.sim imports nothing else of lcdbench, and its code digest is recorded next to
-SIM_VERSION (a change of code or constants must come with a version bump)."""
+"""lcdbench.sim imports nothing else of lcdbench; its code digest is recorded next to
+SIM_VERSION (a change of code or constants must come with a version bump); fingerprints of its
+output simulate afresh."""
 
 from __future__ import annotations
 
@@ -120,7 +121,7 @@ def test_digest_ignores_comments_and_docstrings(tmp_path: Path) -> None:
     ("sim/city.py", '"camber": 0.1', '"camber": 0.11'),  # a module constant
     ("sim/kernels.py", "tmin <= t_best[r]", "tmin < t_best[r]"),
     ("sim/config.py", f'SIM_VERSION = "{C.SIM_VERSION}"', 'SIM_VERSION = "sim-x"'),
-    ("datasets/sim.py", "C.STREAM_NOISE, seed, i", "C.STREAM_NOISE, seed, i + 1"),  # the frames' noise seeds
+    ("datasets/sim.py", "noise_seed, i)", "noise_seed, i + 1)"),  # the frames' noise seeds
 ])
 def test_digest_changes_with_the_code(tmp_path: Path, file: str, old: str, new: str) -> None:
     root = _copy_sources(tmp_path)
@@ -132,3 +133,45 @@ def test_digest_covers_a_new_module(tmp_path: Path) -> None:
     root = _copy_sources(tmp_path)
     (root / "sim" / "extra.py").write_text("X = 1\n")
     assert source_digest(root) != source_digest()
+
+
+def test_fingerprint_simulates_afresh(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A fingerprint digests freshly cast scans: a stale scan cache does not hide a change."""
+    import numpy as np
+
+    from lcdbench.datasets import sim as simds
+    from lcdbench.simcheck.fingerprint import sequence_fingerprint
+
+    seq = simds.SimDataset("frames=3").open("01")
+    before = sequence_fingerprint(seq, [0, 2])
+    assert sequence_fingerprint(seq, [0, 2]) == before
+    monkeypatch.setattr(simds, "cached_scan", lambda *a: np.zeros((5, 4), np.float32))
+    assert len(seq.points(0)) == 5 and sequence_fingerprint(seq, [0, 2]) == before
+    real = simds.SimSequence.simulate
+
+    def moved(self, i: int) -> np.ndarray:
+        p = real(self, i)
+        if i == 2:
+            p[-1, 0] += np.float32(0.01)
+        return p
+
+    monkeypatch.setattr(simds.SimSequence, "simulate", moved)
+    assert sequence_fingerprint(seq, [0]) == sequence_fingerprint(simds.SimDataset("frames=3").open("01"), [0])
+    assert sequence_fingerprint(seq, [0, 2]) != before
+
+
+def test_simulate_fingerprint_prints_one_line_a_sequence(tmp_path: Path) -> None:
+    import re
+
+    from click.testing import CliRunner
+
+    from lcdbench.cli import cli
+
+    res = CliRunner().invoke(cli, ["simulate", "--fingerprint", "--sequence", "03"])
+    assert res.exit_code == 0, res.output
+    head, *rows = res.output.strip().splitlines()
+    assert f"{C.SIM_VERSION}, code {source_digest()};" in head
+    assert [r.split()[0] for r in rows] == ["03", "all"]
+    assert all(re.fullmatch(r"\S+ +[0-9a-f]{16}", r) for r in rows), rows
+    res = CliRunner().invoke(cli, ["simulate", "--fingerprint", "--out", str(tmp_path)])
+    assert res.exit_code == 2 and "write nothing" in res.output

@@ -1,5 +1,6 @@
-"""`lcdbench simulate`: write simulated scans in the KITTI odometry layout, or compare the
-simulator with real KITTI data (revisit geometry, top views of local maps)."""
+"""`lcdbench simulate`: write simulated scans in the KITTI odometry layout, compare the
+simulator with real KITTI data (revisit geometry, top views of local maps), or fingerprint its
+output (lcdbench.simcheck)."""
 
 from __future__ import annotations
 
@@ -24,10 +25,14 @@ KITTI_LOOP_SEQUENCES = ("00", "05", "06", "08")
               help="Print top-view statistics (occupied share, value histogram, edge density, reflectance) of "
                    "2-scan local maps of the simulator (--sequence, default 00) and, with --kitti, of the real "
                    "scans 94-95 and 198-199 of KITTI 00; write nothing.")
+@click.option("--fingerprint", is_flag=True,
+              help="Print digests of the poses and of freshly simulated scans (scan cache bypassed) of every "
+                   "sequence (--sequence: that one) and of a route scenario, to compare the simulator's output "
+                   "before and after a code change on one machine; write nothing.")
 @click.option("--kitti", "kitti_root", type=click.Path(exists=True, file_okay=False), default=None,
               help="KITTI root with poses/SS.txt (and sequences/00/velodyne, calib/) for the comparisons.")
 def command(sequence: str | None, poses: str | None, calib: str | None, frames: int | None, out: str | None,
-            revisit_stats: bool, topview_stats: bool, kitti_root: str | None) -> None:
+            revisit_stats: bool, topview_stats: bool, fingerprint: bool, kitti_root: str | None) -> None:
     """Simulate a sequence (SIMULATED data) and write it as KITTI velodyne/calib/times/poses.
 
     \b
@@ -35,6 +40,7 @@ def command(sequence: str | None, poses: str | None, calib: str | None, frames: 
     lcdbench simulate --poses poses/08.txt --calib calib.txt --out data/sim08
     lcdbench simulate --revisit-stats --kitti ../shared/kitti
     lcdbench simulate --topview-stats --kitti ../shared/kitti
+    lcdbench simulate --fingerprint
 
     With --poses the simulated car drives along the file's trajectory (camera poses turned into
     LiDAR poses with Tr from --calib, or the simulator's own mounting) through a city built around
@@ -50,9 +56,11 @@ def command(sequence: str | None, poses: str | None, calib: str | None, frames: 
         raise ConfigError("--frames must be >= 1")
     if calib is not None and poses is None:
         raise ConfigError("--calib only applies with --poses")
-    if revisit_stats or topview_stats:
+    if revisit_stats or topview_stats or fingerprint:
         if out is not None or poses is not None:
-            raise ConfigError("--revisit-stats / --topview-stats write nothing: drop --out and --poses")
+            raise ConfigError("--revisit-stats / --topview-stats / --fingerprint write nothing: drop --out and --poses")
+        if fingerprint:
+            click.echo(_fingerprint_table(sequence))
         if revisit_stats:
             click.echo(_revisit_table(sequence, kitti_root))
         if topview_stats:
@@ -134,3 +142,17 @@ def _topview_table(sequence: str, kitti_root: str | None) -> str:
     ends = [int(v) for v in (n * (k + 0.5) / T.SIM_VIEWS for k in range(T.SIM_VIEWS))]
     rows.append((f"sim {sequence} frames {', '.join(map(str, ends))} (SIMULATED)", T.summarize(T.sim_frames(sequence, ends))))
     return (f"Top views of 2-scan local maps ({C.SIM_VERSION}; default MapSpec and mapper)\n\n" + T.markdown_table(rows))
+
+
+def _fingerprint_table(sequence: str | None) -> str:
+    from ..errors import ConfigError
+    from ..sim import config as C
+    from ..simcheck.fingerprint import fingerprints
+    from ..simcheck.sources import source_digest
+
+    if sequence is not None and sequence not in C.SEQUENCES:
+        raise ConfigError(f"sim dataset has no sequence {sequence!r}; known: {', '.join(C.SEQUENCES)}")
+    prints = fingerprints([sequence] if sequence else None, route=sequence is None)
+    lines = [f"Fingerprints ({C.SIM_VERSION}, code {source_digest()}; poses, times, first, middle and last scan)"]
+    lines += [f"{k:6s} {v}" for k, v in prints.items()]
+    return "\n".join(lines)

@@ -105,14 +105,21 @@ class SimSequence(Sequence):
         (the sensor returns next to nothing beyond)."""
         return self.dynamics.boxes(self.time_of(i), self.poses[i][:2, 3], self.sensor.soft_range_m)
 
-    def points(self, i: int) -> np.ndarray:
+    def _frame(self, i: int) -> int:
         n = len(self)
         if not -n <= i < n:
             raise IndexError(f"frame {i} out of range for sim sequence {self.id} ({n} frames)")
-        i %= n
-        seed = self.scenario.noise_seed
-        return cached_scan(self.scenario, self.sensor, i,
-                           lambda: self.lidar.scan(self.poses[i], C.rng(C.STREAM_NOISE, seed, i), self.boxes(i)))
+        return i % n
+
+    def points(self, i: int) -> np.ndarray:
+        i = self._frame(i)
+        return cached_scan(self.scenario, self.sensor, i, lambda: self.simulate(i))
+
+    def simulate(self, i: int) -> np.ndarray:
+        """Scan i ray-cast now, never read from nor written to the scan cache (for checks of the
+        simulator itself: the cache keys on SIM_VERSION, not on the code)."""
+        i = self._frame(i)
+        return self.lidar.scan(self.poses[i], C.rng(C.STREAM_NOISE, self.scenario.noise_seed, i), self.boxes(i))
 
     def ranges(self, i: int) -> np.ndarray:
         """Noise-free range of every beam of frame i (inf: no return) to the first surface, moving

@@ -5,6 +5,7 @@ must not import.
 
 revisit_stats.py  revisit geometry of a trajectory (offsets, headings), real vs simulated
 topview_stats.py  top-view statistics of local maps of a few scans, real vs simulated
-sources.py        the digest of the code that determines simulated scans and poses, and the
-                  imports of lcdbench.sim (it must import nothing else of lcdbench)
+sources.py        the digest of the code that determines simulated scans and poses (recorded
+                  as lcdbench.sim.config.SIM_SOURCE_DIGEST)
+fingerprint.py    digests of simulated poses and freshly cast scans, to compare two commits
 """
