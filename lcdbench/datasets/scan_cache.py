@@ -6,8 +6,9 @@ holding the frame's points exactly as the simulator returned them (stored, not c
 scan's float32 noise does not compress, and reading stays a copy) and its meta. The sequence key
 hashes everything that determines the scans: the simulator version (`SIM_VERSION`), the world
 recipe, the scenario parameters except the frame count (so `sim:frames=N` shares the entries of
-the full sequence, whose first N frames are the same bytes), the sensor and the noise seed; the
-meta adds the frame index, a digest of its pose and its time since the first frame (the clock
+the full sequence, whose first N frames are the same bytes), the sensor and the noise seed (not
+the simulator's code: `tests/test_sim_sources.py` makes a code change come with a new
+`SIM_VERSION`, see CONTRIBUTING.md, "Changing the simulator"); the meta adds the frame index, a digest of its pose and its time since the first frame (the clock
 of the world's moving objects). Entries are written atomically (temporary
 file and rename, so a concurrent reader never sees half a file); one that cannot be read back
 (unreadable zip, CRC error, wrong keys, meta or dtype) is logged in one line and simulated again.
