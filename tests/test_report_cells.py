@@ -204,7 +204,7 @@ def _t(describe: float | None, mapping: float | None, cached: list[str] | None, 
        batch: int | None = 512, compile_ms: Any = None, **more: Any) -> dict[str, Any]:
     t = {"descriptor_ms_per_frame": describe, "mapping_ms_per_frame": mapping, "scan_ms_per_frame": more.pop("scan", None),
          "cut_ms_per_frame": more.pop("cut", None), "matching_ms_total": 30.0, **more}
-    for k, v in (("stages_cached", cached), ("threads", threads), ("batch", batch), ("compile_ms", compile_ms)):
+    for k, v in (("stages_cached", cached), ("threads", threads), ("describe_batch", batch), ("compile_ms", compile_ms)):
         if v is not None:
             t[k] = v
     return t

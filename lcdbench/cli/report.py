@@ -56,6 +56,11 @@ def command(ctx: click.Context, results: tuple[str, ...], output: str, fmt: str,
     """Tables (recall at 100% precision in both conventions, ROC AUC, max F1, AP, timings),
     mean ± std over noise seeds, and figures, from RESULTS (run folders or folders of runs).
 
+    Each dataset has a part of its own (runs of different datasets are never averaged); the
+    SIMULATED notice heads the report only when every run is simulated, else one line per
+    dataset says what it is. Timings (Table III): one row per network, CPU, batch and threads,
+    the median and range over its runs; stages taken from a cache are shown as `cached`.
+
     Sections: the paper grid; the rotation search (K) and the map frames beside the plain rows;
     the revisit grid; robustness curves and tables for every protocol family sweep with two or
     more members present (sweep-heading, sweep-translation; PNG and PDF), with the cost of each

@@ -32,7 +32,7 @@ def maps(sequence, frames, output, dataset) -> None:
     seq = ds.open(sequence)
     spec = MapSpec()
     batch = maps_at_frames(seq, idx, spec)
-    sim = dataset.split(":")[0] == "sim"
+    sim = bool(getattr(ds, "simulated", False))  # what the dataset says, not its name
     title = f"{'SIMULATED — ' if sim else ''}local maps of {dataset} sequence {sequence}"
     draw_maps(batch, idx, spec, title, output)
     click.echo(f"wrote {output}", err=True)
@@ -90,7 +90,7 @@ def recon(descriptor, output, dataset, sequences, per_sequence, weights) -> None
             if j == 0:
                 ax.set_ylabel(what)
         axes[0][j].set_title(labels[j], fontsize=7)
-    sim = dataset.split(":")[0] == "sim"
+    sim = bool(getattr(ds, "simulated", False))  # what the dataset says, not its name
     fig.suptitle(f"{'SIMULATED — ' if sim else ''}{descriptor} BiGAN reconstructions of test top views "
                  f"({dataset}; weights {path.name if hasattr(path, 'name') else path})", fontsize=9)
     fig.tight_layout()

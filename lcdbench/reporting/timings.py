@@ -80,7 +80,7 @@ def timing_rows(runs: list[Result]) -> list[list[str]]:
     groups: dict[tuple, list[Result]] = {}
     for r in runs:
         t = r.timings
-        key = (descriptor_label(r.info), cpu_text(r.info.get("machine") or {}), _setting(t.get("batch")),
+        key = (descriptor_label(r.info), cpu_text(r.info.get("machine") or {}), _setting(t.get("describe_batch")),
                _setting(t.get("threads")))
         groups.setdefault(key, []).append(r)
     # order_rows sorts row labels `descriptor · matcher`; a network label sorts like one
@@ -106,7 +106,7 @@ def timing_section(runs: list[Result], ours: str) -> list[str]:
            "update plus cutting every viewpoint set, scan reading excluded (as recorded by the pass that built the "
            "maps; a bench builds every viewpoint set of a sequence in one pass), of which `cut` = cutting the "
            "viewpoint sets, `describe` = batched feature inference per map. One row per network and setting: the "
-           "CPU and its logical CPU count from each run's envelope, `batch` = frames per forward batch, `threads` = "
+           "CPU and its logical CPU count from each run's envelope, `batch` = frames per forward batch (`describe_batch`), `threads` = "
            "threads the run used. Each cell is the median over the row's runs, every protocol and seed (a network's "
            "work per frame does not depend on the protocol, so differences between protocols are measurement "
            "noise), with the range (min–max); `cached` = the stage did not run in the process that wrote any of "
