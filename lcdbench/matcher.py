@@ -1,4 +1,8 @@
-"""Matcher plugins: a distance matrix in, one reference and a confidence score per query out."""
+"""Matcher plugins: a distance matrix in, one reference and a confidence score per query out.
+
+A matcher may also stream (`Matcher.stream_plan`): match blocks of query rows handed to it with
+the context its plan asks for, so that the (n_query, n_ref) matrix never exists
+(`lcdbench.matchers.streaming`)."""
 
 from __future__ import annotations
 
@@ -30,6 +34,13 @@ class MatchGeometry:
         return float(np.median(steps)) if steps.size else 1.0
 
 
+def check_geometry(geometry: MatchGeometry | None, n_query: int, n_ref: int) -> None:
+    """LcdError unless `geometry` (when given) has one position per query and per reference."""
+    if geometry is not None and (len(geometry.ref_xy) != n_ref or len(geometry.query_xy) != n_query):
+        raise LcdError(f"match geometry has {len(geometry.query_xy)} x {len(geometry.ref_xy)} frames, "
+                       f"distances {(n_query, n_ref)}")
+
+
 @dataclass
 class Matches:
     """Per query: the predicted reference index (-1 when no candidate) and a score
@@ -39,11 +50,46 @@ class Matches:
     score: np.ndarray
 
 
+@dataclass(frozen=True, eq=False)
+class StreamPlan:
+    """What the match of one query reads, for the streaming path: the distance rows of queries
+    q - `rows_before` .. q + `rows_after` (clipped to the sequence), in the reference columns up
+    to the last candidate of those rows plus `cols_after`, and at least `min_cols` columns.
+    Every block of queries is handed exactly that (`RowBlock`)."""
+
+    rows_before: int = 0
+    rows_after: int = 0
+    cols_after: int = 0
+    min_cols: int = 1
+
+
+@dataclass
+class RowBlock:
+    """Distances of the queries q0 .. q1 - 1 with the context rows of their `StreamPlan`: `dist`
+    (and the candidate mask `allowed`, None: all) hold rows r0 .. r0 + len(dist) - 1 of the
+    (n_query, n_ref) problem in its reference columns 0 .. dist.shape[1] - 1; every candidate
+    of those rows lies among these columns, the others are not candidates."""
+
+    q0: int
+    q1: int
+    r0: int
+    dist: np.ndarray
+    allowed: np.ndarray | None
+    n_query: int
+    n_ref: int
+
+
 class Matcher(ABC):
-    """Base class of matchers (`_init` / `_match` behind a validating `match`)."""
+    """Base class of matchers (`_init` / `_match` behind a validating `match`).
+
+    Subclasses set `name`, `default_conf` (every parameter's one default) and `param_docs`
+    (a one-line meaning, with units, of every `default_conf` key; `lcdbench list NAME` shows
+    them). Optional capabilities: streaming (`_stream_plan`, and `_match_block` / `_finish`
+    where the default ones do not fit) and `warm_up` (compile kernels before a timed match)."""
 
     name: ClassVar[str] = ""
     default_conf: ClassVar[dict[str, Any]] = {}
+    param_docs: ClassVar[dict[str, str]] = {}
 
     def __init__(self, conf: dict[str, Any] | None = None) -> None:
         conf = dict(conf or {})
@@ -69,6 +115,11 @@ class Matcher(ABC):
         """Digest of name and conf."""
         return digest({"name": self.name, "conf": self.conf})
 
+    def warm_up(self) -> float:
+        """Compile the kernels `match` will call (numba compiles on first call), so that a timed
+        match does not include it; returns the seconds spent. Default: nothing to compile, 0.0."""
+        return 0.0
+
     @abstractmethod
     def _match(self, dist: np.ndarray, allowed: np.ndarray | None) -> Matches:
         """Match every query row of `dist` (n_query, n_ref, neither 0, no NaN), lower = more similar."""
@@ -85,14 +136,59 @@ class Matcher(ABC):
         if allowed is not None and allowed.shape != dist.shape:
             raise LcdError(f"candidate mask shape {allowed.shape} != distance shape {dist.shape}")
         nq = dist.shape[0]
-        if geometry is not None and (len(geometry.ref_xy) != dist.shape[1] or len(geometry.query_xy) != nq):
-            raise LcdError(f"match geometry has {len(geometry.query_xy)} x {len(geometry.ref_xy)} frames, distances {dist.shape}")
+        check_geometry(geometry, nq, dist.shape[1])
         if dist.size == 0:
             return Matches(np.full(nq, -1, dtype=np.int64), np.full(nq, -np.inf))
         if np.isnan(dist).any():
             raise LcdError(f"{self.name}: the distance matrix contains NaN")
         self._prepare(geometry)
-        m = self._match(dist, allowed)
-        if m.pred_ref.shape != (nq,) or m.score.shape != (nq,):
+        return self._checked(self._match(dist, allowed), nq)
+
+    def _checked(self, m: Matches, n_query: int) -> Matches:
+        if m.pred_ref.shape != (n_query,) or m.score.shape != (n_query,):
             raise LcdError(f"matcher {self.name!r} returned wrong shapes")
         return Matches(m.pred_ref.astype(np.int64), m.score.astype(np.float64))
+
+    # -- streaming -------------------------------------------------------------------------------
+    def can_stream(self) -> bool:
+        """Whether this matcher has a streaming path (its class implements `_stream_plan`)."""
+        return type(self)._stream_plan is not Matcher._stream_plan
+
+    def stream_plan(self, geometry: MatchGeometry | None, n_query: int, n_ref: int) -> StreamPlan | None:
+        """Prepare a streamed match of an (n_query, n_ref) problem (as `match` does with the
+        geometry) and return what each block of queries needs; None: no streaming path."""
+        check_geometry(geometry, n_query, n_ref)
+        if not self.can_stream():
+            return None
+        self._prepare(geometry)
+        plan = self._stream_plan(n_query, n_ref)
+        if plan is not None and min(plan.rows_before, plan.rows_after, plan.cols_after, plan.min_cols) < 0:
+            raise LcdError(f"matcher {self.name!r}: stream plan with a negative extent: {plan}")
+        return plan
+
+    def match_block(self, block: RowBlock) -> Any:
+        """The part of the matches of queries block.q0 .. block.q1 - 1, after `stream_plan`;
+        called for many blocks at once from several threads (or processes)."""
+        return self._match_block(block)
+
+    def finish_stream(self, parts: list[Any], n_query: int) -> Matches:
+        """The validated matches of all queries from the `match_block` parts of consecutive
+        blocks that cover them, in query order."""
+        return self._checked(self._finish(parts), n_query)
+
+    def _stream_plan(self, n_query: int, n_ref: int) -> StreamPlan | None:
+        """Override to stream: what the match of one query reads (after `_prepare`). With the
+        default `_match_block` the plan must be truthful (a query's match depends on nothing
+        outside it) and the matcher must have no quantity taken over all rows."""
+        return None
+
+    def _match_block(self, block: RowBlock) -> Any:
+        """Default: `_match` on the block's rows, its context included, kept for the block's
+        own queries."""
+        m = self._match(block.dist, block.allowed)
+        own = slice(block.q0 - block.r0, block.q1 - block.r0)
+        return Matches(np.asarray(m.pred_ref)[own], np.asarray(m.score)[own])
+
+    def _finish(self, parts: list[Any]) -> Matches:
+        """Default: the blocks' `Matches` one after the other."""
+        return Matches(np.concatenate([p.pred_ref for p in parts]), np.concatenate([p.score for p in parts]))

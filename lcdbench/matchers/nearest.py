@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError, LcdError
-from ..matcher import Matcher, Matches
+from ..matcher import Matcher, Matches, StreamPlan
 
 _SCORES = ("distance", "ratio")
 
@@ -31,6 +31,12 @@ class Nearest(Matcher):
 
     name = "nearest"
     default_conf: dict[str, Any] = {"score": "distance", "rwindow": 10}
+    param_docs: dict[str, str] = {
+        "score": "confidence: 'distance' (-distance to the match) or 'ratio' (1 - best / second, second the "
+                 "least distance more than rwindow / 2 frames from the match; needs distances >= 0)",
+        "rwindow": "score 'ratio': references within rwindow / 2 frames of the match are no second best "
+                   "(frames, integer >= 0)",
+    }
 
     def _init(self, conf: dict[str, Any]) -> None:
         if conf["score"] not in _SCORES:
@@ -38,6 +44,10 @@ class Nearest(Matcher):
         rw = conf["rwindow"]
         if not isinstance(rw, int) or isinstance(rw, bool) or rw < 0:
             raise ConfigError(f"matcher 'nearest': rwindow must be an integer >= 0, got {rw!r}")
+
+    def _stream_plan(self, n_query: int, n_ref: int) -> StreamPlan:
+        """A query's match reads its own row, up to its last candidate."""
+        return StreamPlan()
 
     def _match(self, dist: np.ndarray, allowed: np.ndarray | None) -> Matches:
         dist = np.asarray(dist)

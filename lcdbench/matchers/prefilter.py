@@ -11,7 +11,11 @@ each query's top-k references by feature distance. Approximate, unlike the strea
    costs are raw distances) over the same velocities and window as the full path; distances
    are computed for the columns the block's trajectories reach, nothing else. The best anchor,
    its cost and the second best (outside Rwindow) among the anchors evaluated give the score
-   by SeqSLAM's own step 3 (`SeqSLAM._scores`).
+   by the matcher's own step 3 (`Matcher.finish_stream` on `TrajectoryPart`s, SeqSLAM's
+   `_scores`).
+
+It works for any matcher whose stream plan is a `TrajectoryPlan` (`seqslam`, `openseqslam`):
+the windows, trajectory offsets and exclusion come from the plan, nothing else of the matcher.
 
 What differs from the exact path (`lcdbench.matchers.streaming`): a trajectory whose anchor is
 no band's is never scored; the second best is the best of the evaluated anchors outside the
@@ -38,7 +42,7 @@ import numpy as np
 from ..errors import ConfigError, LcdError
 from ..matcher import MatchGeometry, Matcher, Matches
 from ..threads import kernel_threads, one_blas_thread
-from .seqslam import SeqSLAM
+from .trajectory import TrajectoryPart, TrajectoryPlan
 
 log = logging.getLogger(__name__)
 
@@ -107,12 +111,12 @@ def _sq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 class _Scorer:
     """SeqSLAM trajectory costs of anchors given by candidates, block by block of queries."""
 
-    def __init__(self, m: SeqSLAM, descriptor: Any, query: np.ndarray, ref: np.ndarray, exclusion: int | None,
-                 cand: np.ndarray, band: int, present: np.ndarray) -> None:
-        self.m, self.descriptor, self.query, self.ref = m, descriptor, query, ref
+    def __init__(self, plan: TrajectoryPlan, descriptor: Any, query: np.ndarray, ref: np.ndarray,
+                 exclusion: int | None, cand: np.ndarray, band: int, present: np.ndarray) -> None:
+        self.plan, self.descriptor, self.query, self.ref = plan, descriptor, query, ref
         self.exclusion, self.cand, self.band, self.present = exclusion, cand, band, present
         self.nq, self.nr = len(query), len(ref)
-        self.lo_reach, self.hi_reach = int(m.rel.min()), int(m.rel.max())
+        self.lo_reach, self.hi_reach = int(plan.offsets.min()), int(plan.offsets.max())
 
     def anchors(self, q: int) -> np.ndarray:
         """The query's anchors: candidate references within `band` of one of its top-k."""
@@ -126,14 +130,14 @@ class _Scorer:
             a = a[a < q - self.exclusion]
         return a
 
-    def block(self, q0: int, q1: int, half: int, spatial: dict[str, Any]) -> tuple[np.ndarray, ...]:
+    def block(self, q0: int, q1: int, half: int, spatial: dict[str, Any]) -> TrajectoryPart:
         """best, best_val, second of queries q0..q1 - 1 and the minimum candidate distance seen."""
-        m, c, ds = self.m, self.m.centre, self.m.ds
+        c, ds = self.plan.centre, self.plan.ds
         n = q1 - q0
-        best, best_val, second = np.full(n, -1, np.int64), np.full(n, np.inf), np.full(n, np.inf)
+        best, best_val, second = np.zeros(n, np.int64), np.full(n, np.inf), np.full(n, np.inf)
         anchors = [self.anchors(q) for q in range(q0, q1)]
         if not any(len(a) for a in anchors):
-            return best, best_val, second, np.inf
+            return TrajectoryPart(self.present[q0:q1], best, best_val, second, np.inf)
         cols = np.unique(np.concatenate([a for a in anchors if len(a)])[:, None]
                          + np.arange(self.lo_reach, self.hi_reach + 1)[None, :])
         cols = cols[(cols >= 0) & (cols < self.nr)]
@@ -152,7 +156,7 @@ class _Scorer:
         # then the computed columns; masked entries +inf; absent frames 0
         table = np.concatenate([neutral[:, None], np.where(ok, d, np.inf)], axis=1)
         table[~self.present[frames]] = 0.0
-        rel = m.rel  # (velocities, ds + 1)
+        rel = self.plan.offsets  # (trajectories, ds + 1)
         k = np.arange(ds + 1)
         for i, q in enumerate(range(q0, q1)):
             a = anchors[i]
@@ -179,26 +183,32 @@ class _Scorer:
                 far = np.abs(a - a[j]) > half
             if far.any():
                 second[i] = cost[far].min()
-        return best, best_val, second, gmin
+        return TrajectoryPart(self.present[q0:q1], best, best_val, second, gmin)
 
 
 def prefilter_match(matcher: Matcher, descriptor: Any, query: np.ndarray, ref: np.ndarray,
                     exclusion: int | None, geometry: MatchGeometry | None, k: int, band: int | None = None) -> Matches:
     """SeqSLAM matches with the trajectory search bounded to bands around each query's top-k
     references (module docstring). `band` defaults to the resolved sequence length ds."""
-    if not isinstance(matcher, SeqSLAM):
-        raise ConfigError(f"the candidate prefilter bounds SeqSLAM's trajectory search; matcher {matcher.name!r} "
-                          "has none (nearest is already linear in memory on the streaming path)")
     if query.ndim != 2 or ref.ndim != 2 or query.shape[1] != ref.shape[1]:
         raise LcdError(f"feature shapes do not match: {query.shape} vs {ref.shape}")
     nq, nr = len(query), len(ref)
+
+    def no_trajectories(why: str) -> ConfigError:
+        return ConfigError(f"the candidate prefilter bounds SeqSLAM's trajectory search (a TrajectoryPlan); "
+                           f"matcher {matcher.name!r} has none{why}")
+
+    if not matcher.can_stream():
+        raise no_trajectories("")
     if nq == 0 or nr == 0:
         return Matches(np.full(nq, -1, np.int64), np.full(nq, -np.inf))
-    matcher._prepare(geometry)
-    if matcher.contrast_window > 0:
+    plan = matcher.stream_plan(geometry, nq, nr)
+    if not isinstance(plan, TrajectoryPlan):
+        raise no_trajectories("" if plan is None else " (its streaming path is already linear in memory)")
+    if plan.contrast_window > 0:
         raise ConfigError("the candidate prefilter needs seqslam's contrast_window 0 (the default): contrast "
                           "enhancement reads whole rows of the distance matrix")
-    band = matcher.ds if band is None else int(band)
+    band = plan.ds if band is None else int(band)
     if band < 0:
         raise ConfigError(f"prefilter band must be >= 0 frames, got {band}")
     if exclusion is None:
@@ -207,14 +217,15 @@ def prefilter_match(matcher: Matcher, descriptor: Any, query: np.ndarray, ref: n
         present = np.arange(nq) > exclusion  # has a reference before it outside the window
     with one_blas_thread():
         cand = topk_references(query, ref, k, exclusion)
-    half = matcher.rwindow // 2
-    spatial = matcher._spatial()
-    scorer = _Scorer(matcher, descriptor, query, ref, exclusion, cand, band, present)
+    spatial = {}
+    if plan.exclusion_m is not None:
+        spatial = {"ref_xy": np.asarray(geometry.ref_xy, np.float64), "radius_m": plan.exclusion_m}
+    scorer = _Scorer(plan, descriptor, query, ref, exclusion, cand, band, present)
     blocks = [(a, min(nq, a + SCORE_BLOCK)) for a in range(0, nq, SCORE_BLOCK)]
 
-    def run(b: tuple[int, int]) -> tuple[np.ndarray, ...]:
+    def run(b: tuple[int, int]) -> TrajectoryPart:
         with one_blas_thread():
-            return scorer.block(b[0], b[1], half, spatial)
+            return scorer.block(b[0], b[1], plan.exclusion_frames, spatial)
 
     threads = kernel_threads(os.cpu_count() or 1)
     if threads > 1 and len(blocks) > 1:
@@ -222,13 +233,8 @@ def prefilter_match(matcher: Matcher, descriptor: Any, query: np.ndarray, ref: n
             parts = list(pool.map(run, blocks))
     else:
         parts = [run(b) for b in blocks]
-    best = np.concatenate([p[0] for p in parts])
-    best_val = np.concatenate([p[1] for p in parts])
-    second = np.concatenate([p[2] for p in parts])
-    gmin = min(p[3] for p in parts)
-    if not np.isfinite(gmin):
+    if not np.isfinite(min(p.gmin for p in parts)):
         return Matches(np.full(nq, -1, np.int64), np.full(nq, -np.inf))
     log.info("prefilter: k %d, band %d frames: %d of %d queries have a finite trajectory", k, band,
-             int(np.isfinite(best_val).sum()), int(present.sum()))
-    got = matcher._scores(present, np.maximum(best, 0), best_val, second, gmin, {}, half, spatial)
-    return Matches(got.pred_ref.astype(np.int64), got.score.astype(np.float64))
+             int(sum(np.isfinite(p.best_val).sum() for p in parts)), int(present.sum()))
+    return matcher.finish_stream(parts, nq)

@@ -95,14 +95,16 @@ from __future__ import annotations
 
 import logging
 import os
+import time
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
 
 from ..errors import ConfigError, LcdError
-from ..matcher import MatchGeometry, Matcher, Matches
+from ..matcher import MatchGeometry, Matcher, Matches, RowBlock
 from ..threads import kernel_threads
+from .trajectory import TrajectoryPart, TrajectoryPlan
 
 log = logging.getLogger(__name__)
 
@@ -213,6 +215,22 @@ class SeqSLAM(Matcher):
         "score": "ratio_dthresh",
         "causal": False,
     }
+    param_docs: dict[str, str] = {
+        "ds": "sequence length: a query's window holds ds + 1 query frames; frames (integer) or metres of "
+              "travel ('20m', converted with the median spacing of the reference frames)",
+        "vmin": "slowest trajectory searched, in reference frames per query frame (> 0)",
+        "vmax": "fastest trajectory searched, in reference frames per query frame (>= vmin)",
+        "vskip": "step between the velocities searched from vmin to vmax, reference frames per query frame (> 0)",
+        "contrast_window": "local contrast enhancement: each distance normalised by the mean and std of the "
+                           "contrast_window + 1 references around it; frames or metres ('10m'); 0 = off",
+        "rwindow": "second best for the ratio scores: anchors within rwindow / 2 of the best are excluded; "
+                   "frames or metres ('10m')",
+        "score": "confidence: 'ratio' (1 - best / second, second outside rwindow / 2 frames), 'ratio_dthresh' "
+                 "(second farther than max(d_thresh_m, rwindow / 2 in m) on the ground plane) or 'cost' "
+                 "(-best cost per query frame)",
+        "causal": "true: the window is the query and the ds frames before it (online); false: centred on the "
+                  "query (OpenSeqSLAM)",
+    }
 
     def _init(self, conf: dict[str, Any]) -> None:
         def number(key: str) -> float:
@@ -308,12 +326,15 @@ class SeqSLAM(Matcher):
         return trajectory_costs(padded, b, nr, self.pad_left, self.terms, total, scratch)
 
     def _fill(
-        self, dist: np.ndarray, allowed: np.ndarray | None, present: np.ndarray, p0: int, rows: np.ndarray
+        self, dist: np.ndarray, allowed: np.ndarray | None, present: np.ndarray, p0: int, rows: np.ndarray,
+        n_ref: int,
     ) -> float:
         """Fill `rows` with padded rows p0.. (padded row p holds query frame p - centre):
         enhanced values between pads holding the row's mean (references beyond the ends cost
         an average cell); frames outside the sequence or without any allowed reference are all
-        0 (dropped from the sums). Returns the minimum over allowed entries."""
+        0 (dropped from the sums). Returns the minimum over allowed entries. `dist` may hold the
+        first columns of a problem of `n_ref` references (every candidate among them): the mean
+        is then still summed over n_ref columns, so it is the same bits."""
         nq, nr = dist.shape
         a, b = p0 - self.centre, p0 - self.centre + len(rows)
         lo, hi = max(a, 0), min(b, nq)
@@ -327,8 +348,11 @@ class SeqSLAM(Matcher):
             neutral = inner.mean(axis=1, dtype=np.float64)
         else:
             ok = allowed[lo:hi]
+            kept = np.where(ok, inner, 0.0)
+            if n_ref > nr:
+                kept = np.concatenate([kept, np.zeros((hi - lo, n_ref - nr), kept.dtype)], axis=1)
             with np.errstate(invalid="ignore", divide="ignore"):
-                neutral = np.where(ok, inner, 0.0).sum(axis=1, dtype=np.float64) / ok.sum(axis=1)
+                neutral = kept.sum(axis=1, dtype=np.float64) / ok.sum(axis=1)
         mid[:, : self.pad_left] = neutral[:, None]
         mid[:, self.pad_left + nr :] = neutral[:, None]
         mid[~present[lo:hi]] = 0.0
@@ -336,24 +360,26 @@ class SeqSLAM(Matcher):
 
     def _match_rows(self, dist: np.ndarray, allowed: np.ndarray | None, present: np.ndarray, q_lo: int,
                     q_hi: int, half: int, spatial: dict[str, Any], outs: tuple[np.ndarray, np.ndarray, np.ndarray],
-                    lone_rows: dict[int, np.ndarray]) -> float:
-        """Best anchor, its cost and the second best cost (into `outs`) of queries q_lo..q_hi
-        (q_lo a multiple of the block size), block by block; queries without a finite
-        trajectory keep their enhanced row in `lone_rows`. Returns the minimum of step 1 over
-        the rows it enhanced."""
+                    lone_rows: dict[int, np.ndarray], n_ref: int) -> float:
+        """Best anchor, its cost and the second best cost (into `outs`) of queries q_lo..q_hi,
+        block by block; queries without a finite trajectory keep their enhanced row in
+        `lone_rows`. Returns the minimum of step 1 over the rows it enhanced. `dist` may hold
+        the first columns of a problem of `n_ref` references (`_fill`)."""
         nr = dist.shape[1]
         c, ds, B = self.centre, self.ds, _BLOCK_ROWS
         best, best_val, second = outs
+        if "ref_xy" in spatial:
+            spatial = {**spatial, "ref_xy": spatial["ref_xy"][:nr]}
         width = self.pad_left + nr + self.pad_right
         # A rolling window of padded rows: block q0 needs padded rows q0 .. q0 + B + ds - 1.
         window = np.empty((B + ds, width), dtype=np.float32)
-        gmin = self._fill(dist, allowed, present, q_lo, window)
+        gmin = self._fill(dist, allowed, present, q_lo, window, n_ref)
         scratch = (np.empty(nr, np.float32), np.empty(nr, np.float32))
         total = np.empty((B, nr), np.float32)
         for q0 in range(q_lo, q_hi, B):
             if q0 > q_lo:
                 window[:ds] = window[B : B + ds]
-                gmin = min(gmin, self._fill(dist, allowed, present, q0 + ds, window[ds:]))
+                gmin = min(gmin, self._fill(dist, allowed, present, q0 + ds, window[ds:], n_ref))
             b = min(B, q_hi - q0)
             cost = self._block_costs(window, b, nr, scratch, total)
             bb, bv, sv = _best_and_second(cost, half, **spatial)
@@ -393,7 +419,7 @@ class SeqSLAM(Matcher):
 
         def run(k: int) -> float:
             return self._match_rows(dist, allowed, present, edges[k], edges[k + 1], half, spatial,
-                                    (best, best_val, second), lone_rows)
+                                    (best, best_val, second), lone_rows, nr)
 
         if runs == 1:
             gmin = run(0)
@@ -401,6 +427,63 @@ class SeqSLAM(Matcher):
             with ThreadPoolExecutor(runs) as pool:
                 gmin = min(pool.map(run, range(runs)))
         return self._scores(present, best, best_val, second, gmin, lone_rows, half, spatial)
+
+    # -- the streaming capability (lcdbench.matchers.streaming, prefilter) ----------------------
+    def _stream_plan(self, n_query: int, n_ref: int) -> TrajectoryPlan:
+        """The windows resolved by `_prepare`: ds query frames around the query, the
+        trajectories' reach beyond the anchor and half a contrast window beyond the last candidate."""
+        h = self.contrast_window // 2 if self.contrast_window > 0 else 0
+        return TrajectoryPlan(
+            rows_before=self.centre, rows_after=self.ds - self.centre, cols_after=max(self.pad_right, h),
+            min_cols=2 * h + 1 if self.contrast_window > 0 else 1, offsets=self.rel,
+            contrast_window=self.contrast_window, exclusion_frames=self.rwindow // 2,
+            exclusion_m=self._exclusion_m() if self.score_kind == "ratio_dthresh" else None,
+        )
+
+    def _match_block(self, block: RowBlock) -> TrajectoryPart:
+        """Steps 1 and 2 for the block's queries, as the full path computes them (the global
+        shift of step 1 is left to `_finish`)."""
+        d, w = block.dist, block.allowed
+        rows, nr = d.shape
+        own = slice(block.q0 - block.r0, block.q1 - block.r0)
+        if w is not None:
+            w = np.asarray(w, dtype=bool)
+            present = w.any(axis=1)
+        else:
+            present = np.ones(rows, dtype=bool)
+        best, best_val, second = np.zeros(rows, np.int64), np.full(rows, np.inf), np.full(rows, np.inf)
+        if not present[own].any():  # its own rows hold no candidate, so nothing for gmin either
+            return TrajectoryPart(present[own], best[own], best_val[own], second[own], np.inf)
+        lone: dict[int, np.ndarray] = {}
+        gmin = self._match_rows(d, w, present, own.start, own.stop, self.rwindow // 2, self._spatial(),
+                                (best, best_val, second), lone, block.n_ref)
+        lone_rows = {}
+        for i, row in lone.items():
+            full = np.full(block.n_ref, np.inf, np.float32)
+            full[:nr] = row
+            lone_rows[block.r0 + i] = full
+        return TrajectoryPart(present[own], best[own], best_val[own], second[own], gmin, lone_rows)
+
+    def _finish(self, parts: list[TrajectoryPart]) -> Matches:
+        """Step 3 over the parts of all queries (`_scores`, the full path's own last step)."""
+        lone: dict[int, np.ndarray] = {}
+        for p in parts:
+            lone.update(p.lone_rows)
+
+        def cat(key: str) -> np.ndarray:
+            return np.concatenate([getattr(p, key) for p in parts])
+
+        return self._scores(cat("present"), cat("best"), cat("best_val"), cat("second"), min(p.gmin for p in parts),
+                            lone, self.rwindow // 2, self._spatial())
+
+    def warm_up(self) -> float:
+        """Compile (or load from numba's disk cache) the kernels `match` calls: the trajectory
+        sums, and the contrast enhancement unless contrast_window is 0. Returns the seconds."""
+        from .seqslam_kernel import warm_up
+
+        t0 = time.perf_counter()
+        warm_up(contrast=self._windows["contrast_window"] != (0, None))
+        return time.perf_counter() - t0
 
     def _spatial(self) -> dict[str, Any]:
         """The second-best exclusion on the ground plane (`ratio_dthresh`), else {}."""

@@ -3,22 +3,28 @@ memory is O(block x n_ref), never the (n_query, n_ref) matrix.
 
 A `RowSource` serves distance rows and their candidate mask on demand: `FeatureRows` computes
 them from features with a descriptor's distance (`Descriptor.row_distances`), `MatrixRows`
-slices a matrix already in memory. `stream_match` runs a matcher over it:
+slices a matrix already in memory. `stream_match` runs any matcher that has the streaming
+capability of `lcdbench.matcher.Matcher` over it: the matcher's `stream_plan` says which rows
+and columns the match of a query reads (`StreamPlan`), each block of queries is handed exactly
+those (`RowBlock`) through `match_block`, and `finish_stream` combines the blocks' parts. So:
 
-- `seqslam` / `openseqslam`: the enhanced rows go straight into SeqSLAM's rolling window
-  (its contrast enhancement needs only the query's own row, the trajectory search ds + 1 rows);
-  each block's best anchor, its cost and the second best cost are kept, the global minimum of
-  step 1 is combined at the end (`SeqSLAM._scores`, the full-matrix path's own last step).
-- `nearest`: each block of rows is matched on its own.
+- `nearest`: each block of rows is matched on its own (the default `_match_block`).
+- `seqslam` / `openseqslam`: a block comes with the ds query rows its windows reach (contrast
+  enhancement needs only the query's own row); each block's best anchor, its cost and the
+  second best cost are kept, the global minimum of step 1 is combined at the end
+  (`SeqSLAM._scores`, the full-matrix path's own last step).
 
 In revisit mode a query's candidates are the references before it (outside the exclusion
-window), so a block of queries needs only the columns up to its last candidate (plus the
-trajectory's reach and half a contrast window): the distances and the trajectory sums of the
-other columns, all masked, are never computed, half of the work of the full matrix. Those
-columns could only hold infinite costs (a trajectory through a masked entry is no candidate),
-and everything the full path computes over whole rows (window statistics, a row's mean) is
-computed over the same values in the same order, so the matches and scores are bit for bit
-those of `matcher.match` on the full matrix (tests/test_streaming.py).
+window), so a block of queries needs only the columns up to its rows' last candidate (plus
+the plan's `cols_after`: for SeqSLAM the trajectory's reach and half a contrast window): the
+distances and the trajectory sums of the other columns, all masked, are never computed, half
+of the work of the full matrix. Those columns could only hold infinite costs (a trajectory
+through a masked entry is no candidate), and everything the full path computes over whole
+rows (window statistics, a row's mean) is computed over the same values in the same order,
+so the matches and scores are bit for bit those of `matcher.match` on the full matrix
+(tests/test_streaming.py). A block's context rows are also rows of its neighbours: blocks are
+at least twice their context (`block_rows`), so they are read and enhanced again at most half
+as often as the block's own.
 
 Blocks of queries are independent given the features: `stream_match` runs runs of blocks on
 threads, or, with an executor (`lcdbench.executors_dask.DaskExecutor`), as tasks on
@@ -39,10 +45,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError, LcdError
-from ..matcher import MatchGeometry, Matcher, Matches
+from ..matcher import MatchGeometry, Matcher, Matches, RowBlock, StreamPlan, check_geometry
 from ..threads import kernel_threads, one_blas_thread
-from .nearest import Nearest
-from .seqslam import _BLOCK_ROWS, SeqSLAM, _best_and_second, _enhance_rows
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +54,10 @@ log = logging.getLogger(__name__)
 CHUNK_BYTES = 256 << 20
 #: Query blocks per task when matching on an executor, per worker.
 TASKS_PER_WORKER = 4
+#: Bytes of float32 distance rows (a block's context included) a matcher is handed at once.
+BLOCK_BYTES = 4 << 20
+#: Granularity of query ranges and blocks, in query rows.
+_BLOCK_ROWS = 16
 
 Reader = Callable[[int, int, int], tuple[np.ndarray, "np.ndarray | None"]]
 
@@ -166,8 +174,8 @@ class FeatureRows(RowSource):
         """Distances by chunks of `chunk_rows` queries, each up to its last candidate, on a
         fixed grid of rows (chunk k: rows k * chunk_rows ..), so that every distance comes from
         the same computation however the queries are split into ranges, threads or tasks
-        (BLAS may round the same product differently in differently shaped calls); the last
-        two chunks are kept."""
+        (BLAS may round the same product differently in differently shaped calls). Reads move
+        forward: chunks that end before a read's first row are dropped."""
         distance = self.descriptor.row_distances(self.ref)
         size = self.chunk_rows()
         cache: dict[int, np.ndarray] = {}
@@ -179,12 +187,12 @@ class FeatureRows(RowSource):
                 d = distance(self.query[a:b], cols) if cols > 0 else np.zeros((b - a, 0), np.float32)
                 if not np.isfinite(d).all():
                     raise LcdError(f"descriptor {self.descriptor.name!r}: non-finite distances")
-                for old in sorted(cache)[:-1]:
-                    del cache[old]
                 cache[k] = d
             return cache[k]
 
         def read(lo: int, hi: int, n: int) -> tuple[np.ndarray, np.ndarray | None]:
+            for old in [k for k in cache if (k + 1) * size <= lo]:
+                del cache[old]
             out = np.zeros((hi - lo, n), np.float32)
             for k in range(lo // size, (hi - 1) // size + 1 if hi > lo else 0):
                 d = chunk(k)
@@ -199,131 +207,6 @@ class FeatureRows(RowSource):
         return read
 
 
-# -- SeqSLAM ---------------------------------------------------------------------------------
-@dataclass
-class _SeqSLAMPart:
-    """What a range of queries contributes: per query the best anchor, its cost and the second
-    best cost; the minimum of step 1 over its rows; enhanced rows of queries without a finite
-    trajectory."""
-
-    best: np.ndarray
-    best_val: np.ndarray
-    second: np.ndarray
-    gmin: float
-    lone_rows: dict[int, np.ndarray]
-
-
-def _seqslam_range(m: SeqSLAM, src: RowSource, read: Reader, present: np.ndarray, q_lo: int, q_hi: int,
-                   half: int, spatial: dict[str, Any]) -> _SeqSLAMPart:
-    """SeqSLAM's `_match_rows` on rows served by `read`, each block's columns cut after its
-    last candidate (module docstring); window rows hold exactly the full path's values in
-    every column a block reads."""
-    nq, nr = src.shape
-    c, ds, B, pl, pr = m.centre, m.ds, _BLOCK_ROWS, m.pad_left, m.pad_right
-    cw = m.contrast_window
-    h = cw // 2 if cw > 0 else 0
-    span = min(2 * h + 1, nr) if cw > 0 else 1
-    n = q_hi - q_lo
-    best, best_val, second = np.zeros(n, np.int64), np.full(n, np.inf), np.full(n, np.inf)
-    lone: dict[int, np.ndarray] = {}
-    gmin = np.inf
-    R = B + ds
-    window = np.zeros((R, pl + nr + pr), np.float32)
-    neutral = np.zeros(R)  # per window row: the value of its pads (0 for a dropped frame)
-    live = np.zeros(R, bool)  # per window row: a frame with candidates
-    scratch = (np.empty(nr, np.float32), np.empty(nr, np.float32))
-    total = np.empty(B * nr, np.float32)
-    n_eff = valid = 0
-    ref_xy = spatial.get("ref_xy")
-    for q0 in range(q_lo, q_hi, B):
-        b = min(B, q_hi - q0)
-        top = src.max_candidate(q0 - c, q0 - c + R)  # the window's frames
-        if src.masked:
-            n_eff = max(n_eff, min(nr, max(top + 1 + max(pr, h), span)))
-        else:
-            n_eff = nr
-        need = min(nr, n_eff + pr)
-        new = 0
-        if q0 > q_lo and ds:  # the last ds rows stay (SeqSLAM._match_rows)
-            window[:ds] = window[B:]
-            neutral[:ds], live[:ds] = neutral[B:], live[B:]
-            # columns that were beyond the kept rows' last candidate: masked in those rows
-            window[:ds, pl + valid : pl + need] = np.where(live[:ds], np.float32(np.inf), np.float32(0))[:, None]
-            new = ds
-        gmin = min(gmin, _fill_rows(m, read, present, q0 + new - c, n_eff, need, window[new:], neutral[new:],
-                                    live[new:]))
-        valid = need
-        if need == nr:
-            window[:, pl + nr :] = neutral[:, None]
-        if top < 0:
-            continue  # no candidate in the window: no query of the block is present
-        cost = m._block_costs(window, b, n_eff, scratch, total[: B * n_eff].reshape(B, n_eff))
-        sp = {} if ref_xy is None else {"ref_xy": ref_xy[:n_eff], "radius_m": spatial["radius_m"]}
-        bb, bv, sv = _best_and_second(cost, half, **sp)
-        i0 = q0 - q_lo
-        best[i0 : i0 + b], best_val[i0 : i0 + b], second[i0 : i0 + b] = bb, bv, sv
-        for i in np.nonzero(present[q0 : q0 + b] & ~np.isfinite(bv))[0]:
-            row = np.full(nr, np.inf, np.float32)
-            row[:need] = window[c + i, pl : pl + need]
-            lone[q0 + int(i)] = row
-    return _SeqSLAMPart(best, best_val, second, gmin, lone)
-
-
-def _fill_rows(m: SeqSLAM, read: Reader, present: np.ndarray, a: int, n_eff: int, need: int,
-               rows: np.ndarray, neutral: np.ndarray, live: np.ndarray) -> float:
-    """SeqSLAM._fill for the window rows `rows` of frames a, a + 1, .., columns up to `need`:
-    the enhanced first n_eff columns, masked (+inf) ones up to `need`, the left pad; `neutral`
-    and `live` per row. Returns the minimum over candidate entries."""
-    pl = m.pad_left
-    nq, nr, count = len(present), rows.shape[1] - pl - m.pad_right, len(rows)
-    rows[...] = 0.0
-    neutral[...] = 0.0
-    live[...] = False
-    lo, hi = max(a, 0), min(a + count, nq)
-    if hi <= lo:
-        return np.inf
-    d, w = read(lo, hi, n_eff)
-    mid = rows[lo - a : hi - a]
-    inner = mid[:, pl : pl + n_eff]
-    gmin = _enhance_rows(d, w, 0, hi - lo, m.contrast_window, inner)
-    mid[:, pl + n_eff : pl + need] = np.inf
-    if w is None:
-        nt = inner.mean(axis=1, dtype=np.float64)
-    else:
-        # the full path's row sum over all nr columns (the same pairwise sum, bit for bit)
-        full = np.zeros((hi - lo, nr), np.float32)
-        full[:, :n_eff] = np.where(w, inner, 0.0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            nt = full.sum(axis=1, dtype=np.float64) / w.sum(axis=1)
-    pres = present[lo:hi]
-    nt = np.where(pres, nt, 0.0)
-    mid[:, :pl] = nt[:, None]
-    mid[~pres] = 0.0
-    neutral[lo - a : hi - a], live[lo - a : hi - a] = nt, pres
-    return gmin
-
-
-# -- nearest ----------------------------------------------------------------------------------
-@dataclass
-class _NearestPart:
-    pred: np.ndarray
-    score: np.ndarray
-
-
-def _nearest_range(m: Nearest, src: RowSource, read: Reader, q_lo: int, q_hi: int, chunk: int) -> _NearestPart:
-    """Nearest._match on chunks of rows, each cut after its last candidate."""
-    pred, score = np.full(q_hi - q_lo, -1, np.int64), np.full(q_hi - q_lo, -np.inf)
-    for a in range(q_lo, q_hi, chunk):
-        b = min(q_hi, a + chunk)
-        top = src.max_candidate(a, b)
-        if top < 0:
-            continue
-        d, w = read(a, b, top + 1)
-        got = m._match(d, w)
-        pred[a - q_lo : b - q_lo], score[a - q_lo : b - q_lo] = got.pred_ref, got.score
-    return _NearestPart(pred, score)
-
-
 # -- driver -----------------------------------------------------------------------------------
 @dataclass
 class _Job:
@@ -331,17 +214,35 @@ class _Job:
 
     matcher: Matcher
     source: RowSource
-    present: np.ndarray
-    half: int
-    spatial: dict[str, Any]
+    plan: StreamPlan
+    block_rows: int
 
 
-def _run_range(job: _Job, q_lo: int, q_hi: int, read: Reader | None = None) -> Any:
-    read = read or job.source.reader()
-    if isinstance(job.matcher, SeqSLAM):
-        return _seqslam_range(job.matcher, job.source, read, job.present, q_lo, q_hi, job.half, job.spatial)
-    chunk = job.source.chunk_rows() if isinstance(job.source, FeatureRows) else 256
-    return _nearest_range(job.matcher, job.source, read, q_lo, q_hi, chunk)
+def block_rows(plan: StreamPlan, n_ref: int) -> int:
+    """Queries per block: BLOCK_BYTES of rows with their context, at least twice the context
+    and _BLOCK_ROWS, a multiple of _BLOCK_ROWS."""
+    context = plan.rows_before + plan.rows_after
+    rows = max(BLOCK_BYTES // (4 * max(1, n_ref)) - context, 2 * context, _BLOCK_ROWS)
+    return -(-rows // _BLOCK_ROWS) * _BLOCK_ROWS
+
+
+def _read_block(job: _Job, read: Reader, q0: int, q1: int) -> RowBlock:
+    """The rows and columns of queries q0..q1 - 1 that their plan reads."""
+    src, plan = job.source, job.plan
+    nq, nr = src.shape
+    r0, r1 = max(0, q0 - plan.rows_before), min(nq, q1 + plan.rows_after)
+    n = nr
+    if src.masked:
+        n = min(nr, max(src.max_candidate(r0, r1) + 1 + plan.cols_after, plan.min_cols, 1))
+    d, w = read(r0, r1, n)
+    return RowBlock(q0, q1, r0, d, w, nq, nr)
+
+
+def _run_range(job: _Job, q_lo: int, q_hi: int) -> list[Any]:
+    """The parts of the blocks of queries q_lo..q_hi - 1, in order."""
+    read = job.source.reader()
+    return [job.matcher.match_block(_read_block(job, read, q0, min(q_hi, q0 + job.block_rows)))
+            for q0 in range(q_lo, q_hi, job.block_rows)]
 
 
 def match_range(task: tuple[_Job, int, int]) -> Any:
@@ -364,10 +265,10 @@ def query_ranges(n_query: int, parts: int, masked: bool) -> list[tuple[int, int]
 
 def streams(matcher: Matcher, n_frames: int) -> bool:
     """Whether `lcdbench run` matches a sequence of `n_frames` by the streaming path: above
-    defaults.STREAMING_FRAMES, for the matchers that have one."""
+    defaults.STREAMING_FRAMES, for the matchers that have one (`Matcher.can_stream`)."""
     from .. import defaults
 
-    return isinstance(matcher, (SeqSLAM, Nearest)) and n_frames > defaults.STREAMING_FRAMES
+    return matcher.can_stream() and n_frames > defaults.STREAMING_FRAMES
 
 
 def stream_match(matcher: Matcher, source: RowSource, geometry: MatchGeometry | None = None,
@@ -381,21 +282,25 @@ def stream_match(matcher: Matcher, source: RowSource, geometry: MatchGeometry | 
         return _stream_match(matcher, source, geometry, executor)
 
 
+def _no_stream(matcher: Matcher) -> ConfigError:
+    return ConfigError(f"matcher {matcher.name!r} has no streaming path (it does not implement "
+                       "Matcher._stream_plan; see CONTRIBUTING.md)")
+
+
 def _stream_match(matcher: Matcher, source: RowSource, geometry: MatchGeometry | None, executor: Any) -> Matches:
-    if not isinstance(matcher, (SeqSLAM, Nearest)):
-        raise ConfigError(f"matcher {matcher.name!r} has no streaming path (seqslam, openseqslam and nearest have)")
+    if not matcher.can_stream():
+        raise _no_stream(matcher)
     nq, nr = source.shape
-    if geometry is not None and (len(geometry.ref_xy) != nr or len(geometry.query_xy) != nq):
-        raise LcdError(f"match geometry has {len(geometry.query_xy)} x {len(geometry.ref_xy)} frames, distances {(nq, nr)}")
+    check_geometry(geometry, nq, nr)
     if nq == 0 or nr == 0:
         return Matches(np.full(nq, -1, np.int64), np.full(nq, -np.inf))
-    matcher._prepare(geometry)
+    plan = matcher.stream_plan(geometry, nq, nr)
+    if plan is None:
+        raise _no_stream(matcher)
     present = source.present()
     if not present.any():
         return Matches(np.full(nq, -1, np.int64), np.full(nq, -np.inf))
-    seqslam = isinstance(matcher, SeqSLAM)
-    half = matcher.rwindow // 2 if seqslam else 0
-    job = _Job(matcher, source, present, half, matcher._spatial() if seqslam else {})
+    job = _Job(matcher, source, plan, block_rows(plan, nr))
     if executor is None:
         threads = kernel_threads(os.cpu_count() or 1)
         ranges = query_ranges(nq, threads, source.masked)
@@ -407,18 +312,7 @@ def _stream_match(matcher: Matcher, source: RowSource, geometry: MatchGeometry |
         got = dict(zip(ranges, parts))
     else:
         got = _on_executor(executor, job, nq)
-    ranges = sorted(got)
-    if not seqslam:
-        pred = np.concatenate([got[r].pred for r in ranges])
-        score = np.concatenate([got[r].score for r in ranges])
-        return Matches(pred, score)
-    parts = [got[r] for r in ranges]
-    lone: dict[int, np.ndarray] = {}
-    for p in parts:
-        lone.update(p.lone_rows)
-    m = matcher._scores(present, np.concatenate([p.best for p in parts]), np.concatenate([p.best_val for p in parts]),
-                        np.concatenate([p.second for p in parts]), min(p.gmin for p in parts), lone, half, job.spatial)
-    return Matches(m.pred_ref.astype(np.int64), m.score.astype(np.float64))
+    return matcher.finish_stream([p for r in sorted(got) for p in got[r]], nq)
 
 
 def _on_executor(executor: Any, job: _Job, nq: int) -> dict[tuple[int, int], Any]:
