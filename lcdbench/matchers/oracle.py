@@ -81,6 +81,10 @@ class Oracle(Matcher):
 
     name = "oracle"
     default_conf: dict[str, Any] = {"score": "error"}
+    param_docs: dict[str, str] = {
+        "score": "confidence: 'error' (-distance of the pick from the query's true position, m: a perfect "
+                 "confidence) or 'distance' (-distance of the pick from the query's viewpoint, m)",
+    }
 
     def _init(self, conf: dict[str, Any]) -> None:
         if conf["score"] not in _SCORES:

@@ -167,3 +167,19 @@ def enhance_rows(x: np.ndarray, w: np.ndarray | None, span: int, h: int, flat_st
     # each row's largest magnitude over its allowed entries (a maximum: the same in any order)
     scales = np.abs(x if w is None else np.where(mask, x, np.float32(0))).max(axis=1).astype(np.float64)
     _enhance(x, mask, w is not None, span, h, float(flat_std), scales, out)
+
+
+def warm_up(contrast: bool = True) -> None:
+    """Compile (or load from the disk cache) every specialisation the matcher calls, on tiny
+    inputs of its dtypes and layouts: the trajectory sums, and with `contrast` the enhancement
+    into a whole array (a contiguous block of rows) and into a column slice of one (a padded
+    window)."""
+    nr, pad = 3, 1
+    terms = (np.zeros((1, 2), np.int64), np.zeros((1, 2), np.int64), np.ones(1, np.int64), np.full(1, 2, np.int64))
+    padded = np.zeros((2, nr + 2 * pad), np.float32)
+    trajectory_costs(padded, 1, nr, pad, terms, np.empty((1, nr), np.float32),
+                     (np.empty(nr, np.float32), np.empty(nr, np.float32)))
+    if contrast:
+        x = np.arange(2 * nr, dtype=np.float32).reshape(2, nr)
+        enhance_rows(x, None, nr, 1, 1e-5, np.empty((2, nr), np.float32))
+        enhance_rows(x, None, nr, 1, 1e-5, padded[:, pad : pad + nr])
