@@ -106,7 +106,7 @@ def timing_section(runs: list[Result], ours: str) -> list[str]:
            "update plus cutting every viewpoint set, scan reading excluded (as recorded by the pass that built the "
            "maps; a bench builds every viewpoint set of a sequence in one pass), of which `cut` = cutting the "
            "viewpoint sets, `describe` = batched feature inference per map. One row per network and setting: the "
-           "CPU and its logical CPU count from each run's envelope, `batch` = frames per forward batch (`describe_batch`), `threads` = "
+           "CPU and its logical CPU count from each run's envelope, `batch` = frames per forward batch, `threads` = "
            "threads the run used. Each cell is the median over the row's runs, every protocol and seed (a network's "
            "work per frame does not depend on the protocol, so differences between protocols are measurement "
            "noise), with the range (min–max); `cached` = the stage did not run in the process that wrote any of "
