@@ -129,9 +129,11 @@ def test_digest_changes_with_the_code(tmp_path: Path, file: str, old: str, new: 
     assert source_digest(root) != source_digest()
 
 
-def test_digest_covers_a_new_module(tmp_path: Path) -> None:
+@pytest.mark.parametrize("new_module", ["extra.py", "sub/extra.py"])
+def test_digest_covers_a_new_module(tmp_path: Path, new_module: str) -> None:
     root = _copy_sources(tmp_path)
-    (root / "sim" / "extra.py").write_text("X = 1\n")
+    (root / "sim" / new_module).parent.mkdir(exist_ok=True)
+    (root / "sim" / new_module).write_text("X = 1\n")
     assert source_digest(root) != source_digest()
 
 

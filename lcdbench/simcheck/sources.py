@@ -22,7 +22,7 @@ from pathlib import Path
 
 #: Files, relative to the lcdbench package folder, whose code determines simulated scans and
 #: poses: the simulator and the `sim` dataset (frame noise seeds, the moving boxes in range).
-SCAN_SOURCES = ("sim/*.py", "datasets/sim.py")
+SCAN_SOURCES = ("sim/**/*.py", "datasets/sim.py")
 #: The name of the recorded digest, an assignment in sim/config.py that the digest leaves out.
 DIGEST_NAME = "SIM_SOURCE_DIGEST"
 
