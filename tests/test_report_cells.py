@@ -225,7 +225,8 @@ def test_timing_table_cell_by_cell(tmp_path: Path) -> None:
     _save(tmp_path, "sad", "T1_R1", 0, timings=_t(0.10, 5.0, [], scan=20.0, cut=1.0, compile_ms={"describe": 30.0}),
           machine=_machine())
     _save(tmp_path, "sad", "T1_R1", 1, timings=_t(0.30, 7.0, [], scan=22.0, cut=1.5, compile_ms={"describe": 10.0,
-                                                                                                   "matching": 5.0}),
+                                                                                                   "matching": 5.0},
+                                                  stages_partly_cached=["cut"]),
           machine=_machine())
     _save(tmp_path, "sad", "T10_R1.5", 0, timings=_t(0.14, 99.0, ["scan", "mapping", "cut"], scan=99.0, cut=99.0,
                                                      compile_ms={}), machine=_machine())
@@ -245,7 +246,7 @@ def test_timing_table_cell_by_cell(tmp_path: Path) -> None:
     assert header == ["network", "CPU", "batch", "threads", "runs", "scan", "mapping", "cut (part of mapping)",
                       "describe", "JIT warm-up, ms"]
     want = [
-        ["sad", hw, "512", "2", "3", _spread([20.0, 22.0], 3), _spread([5.0, 7.0], 3), _spread([1.0, 1.5], 3),
+        ["sad", hw, "512", "2", "3", _spread([20.0, 22.0], 3), _spread([5.0, 7.0], 3), _spread([1.0, 1.5], 3) + " ‡",
          _spread([0.10, 0.30, 0.14], 3), _spread([30.0, 15.0, 0.0], 3)],
         ["3d", "CPU model not recorded, 8 logical CPUs", "not recorded", "not recorded", "2",
          "n/a", f"{_spread([6.0], 2)} †", "n/a", f"{_spread([0.5, 0.7], 2)} †", "not recorded"],
@@ -256,6 +257,7 @@ def test_timing_table_cell_by_cell(tmp_path: Path) -> None:
     assert "99.00" not in section
     assert "† Unknown: old run. 2 of these 8 runs" in section
     assert "`not recorded`: runs from before lcdbench recorded the batch and thread count." in section
+    assert "‡ Measured on only some sequences of a run" in section
     # the per-protocol aggregate never carries a cached figure either
     agg = aggregate(long_table(load_runs([tmp_path]))).set_index(["descriptor", "protocol"])
     assert np.isnan(agg.loc[("sad · seqslam", "T10_R1.5"), "mapping_ms_per_frame_mean"])

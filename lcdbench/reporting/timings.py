@@ -18,6 +18,8 @@ from .stages import CACHED, MEASURED, STAGES, UNKNOWN, stage_status
 
 #: Marks a figure from runs that do not record which stages they measured.
 UNKNOWN_MARK = "†"
+#: Marks a figure measured on only some sequences of a run (`timings.stages_partly_cached`).
+PARTLY_MARK = "‡"
 NOT_RECORDED = "not recorded"
 #: Column titles of the stages, in STAGES order.
 STAGE_TITLES = {"scan": "scan", "mapping": "mapping", "cut": "cut (part of mapping)", "describe": "describe"}
@@ -66,7 +68,9 @@ def stage_cell(runs: list[Result], stage: str, key: str) -> str:
         elif v is not None:
             by[status].append(float(v))
     if by[MEASURED]:
-        return spread(by[MEASURED], len(runs))
+        partly = any(stage in (r.timings.get("stages_partly_cached") or ()) for r in runs
+                     if stage_status(r.timings, stage) == MEASURED and r.timings.get(key) is not None)
+        return spread(by[MEASURED], len(runs)) + (f" {PARTLY_MARK}" if partly else "")
     if by[UNKNOWN]:
         return f"{spread(by[UNKNOWN], len(runs))} {UNKNOWN_MARK}"
     return "cached" if len(by[CACHED]) == len(runs) else "n/a"
@@ -121,6 +125,9 @@ def timing_section(runs: list[Result], ours: str) -> list[str]:
                 f"{UNKNOWN_MARK} may have been measured in that run or copied with cached scans or maps from the "
                 "run that filled the cache (only maps recorded as cached, `maps_from_cache`, are shown `cached`). "
                 "Measured figures, where a row has any, are shown instead.", ""]
+    if any(PARTLY_MARK in c for row in rows for c in row):
+        out += [f"{PARTLY_MARK} Measured on only some sequences of a run (the others' inputs came from the cache): "
+                "the figure is per frame of the sequences that ran the stage.", ""]
     if any(NOT_RECORDED in row[2:4] for row in rows):
         out += [f"`{NOT_RECORDED}`: runs from before lcdbench recorded the batch and thread count.", ""]
     return out
