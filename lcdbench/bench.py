@@ -94,6 +94,9 @@ class BenchOutcome:
     ran: list[str] = field(default_factory=list)
     failed: dict[str, str] = field(default_factory=dict)
     stale: dict[str, str] = field(default_factory=dict)
+    #: label -> the run folder that holds (or should hold) the cell's current result
+    folders: dict[str, str] = field(default_factory=dict)
+    ran_folders: list[str] = field(default_factory=list)
 
 
 def expand_descriptors(spec: str) -> list[str]:
@@ -245,6 +248,7 @@ def run_grid(cells: list[Cell], executor: Executor, precompute_maps: bool = True
         if why not in (None, "missing") and not replace_stale:
             c2 = own_folder(c)
             why2 = staleness(c2)
+            outcome.folders[c.label] = c2.out_dir
             if why2 is None:
                 outcome.finished_before.append(c2.label)
                 continue
@@ -252,6 +256,7 @@ def run_grid(cells: list[Cell], executor: Executor, precompute_maps: bool = True
             log.warning("cell %s is %s: rerunning it into %s", c.label, why, c2.out_dir)
             todo.append(c2)
             continue
+        outcome.folders[c.label] = c.out_dir
         if why is None:
             outcome.finished_before.append(c.label)
         else:
@@ -277,11 +282,34 @@ def run_grid(cells: list[Cell], executor: Executor, precompute_maps: bool = True
                 log.error("cell %s failed: %s", cell.label, _one_line(res))
             else:
                 outcome.ran.append(cell.label)
+                outcome.ran_folders.append(cell.out_dir)
     finally:
         bar.close()
     if outcome.failed and cells:
         _write_failures(cells, outcome)
     return outcome
+
+
+def summary_rows(cells: list[Cell], outcome: BenchOutcome) -> list[list[Any]]:
+    """One row per cell: label, status (before / now / failed), AP, strict R@100P, max F1
+    (pooled over the cell's sequences) and the run folder."""
+    import math
+
+    rows = []
+    ran = set(outcome.ran_folders)
+    for c in cells:
+        folder = outcome.folders.get(c.label, c.out_dir)
+        status = "failed" if c.label in outcome.failed else "now" if folder in ran else "before"
+        ap = strict = f1 = math.nan
+        if status != "failed":
+            try:
+                m = Result.load(folder, arrays=False).metrics
+                ap, f1 = m.get("average_precision"), m.get("max_f1")
+                strict = (m.get("recall_at_100p") or {}).get("strict")
+            except DataError:
+                status = "missing"
+        rows.append([c.label, status, ap, strict, f1, folder])
+    return rows
 
 
 def _write_failures(cells: list[Cell], outcome: BenchOutcome) -> None:

@@ -78,6 +78,7 @@ def command(descriptors: str, protocols: str, dataset: str, seeds: int, jobs: in
         outcome = run_grid(cells, ex, replace_stale=replace_stale)
     for label, why in outcome.stale.items():
         click.echo(f"rerun {label}: {why}", err=True)
+    click.echo(_summary_table(cells, outcome))
     click.echo(f"{len(cells)} cells: {len(outcome.finished_before)} finished before, "
                f"{len(outcome.ran)} run now, {len(outcome.failed)} failed; results in {out}")
     if outcome.failed:
@@ -85,6 +86,17 @@ def command(descriptors: str, protocols: str, dataset: str, seeds: int, jobs: in
             click.echo(f"failed {label}: {why}", err=True)
         raise LcdError(f"{len(outcome.failed)} cell(s) failed (listed above and in {os.path.join(out, 'bench_failures.json')}; "
                        "rerun to retry them)")
+
+
+def _summary_table(cells: list, outcome: object) -> str:
+    """Every cell's AP, strict recall at 100% precision and max F1 (pooled over its sequences)."""
+    from tabulate import tabulate
+
+    from ..bench import summary_rows
+    from ..tables import num, pct
+
+    rows = [[label, status, num(ap), pct(strict), num(f1)] for label, status, ap, strict, f1, _ in summary_rows(cells, outcome)]
+    return tabulate(rows, headers=["cell", "result", "AP", "R@100P strict", "max F1"], tablefmt="github") + "\n"
 
 
 def _int_list(text: str, option: str) -> list[int]:

@@ -22,6 +22,10 @@ class TopViewHistogram(Descriptor):
     name: ClassVar[str] = "example-hist"
     inputs: ClassVar[tuple[str, ...]] = ("top_view",)
     default_conf: ClassVar[dict[str, Any]] = {"rings": 4, "bins": 8}
+    param_docs: ClassVar[dict[str, str]] = {
+        "rings": "concentric rings around the robot, one histogram each",
+        "bins": "histogram bins per ring over the pixel values 0..255",
+    }
 
     def _init(self, conf: dict[str, Any]) -> None:
         for key in ("rings", "bins"):
