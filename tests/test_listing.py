@@ -110,3 +110,14 @@ def test_third_party_plugins_get_it_for_free(monkeypatch) -> None:
     assert "--dataset folderish:ARG,KEY=VALUE" in out
     assert "| tolerance " in out and "| 0.05 " in out and UNDOCUMENTED in out
     assert "declares its spec options" in out
+
+
+def test_listing_a_bigan_descriptor_does_not_import_torch() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys; from lcdbench.cli import cli; cli(['list', 'mix'], standalone_mode=False); "
+            "print(sorted(m for m in ('torch', 'open3d', 'numba') if m in sys.modules))")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.strip().splitlines()[-1] == "[]"
