@@ -26,3 +26,19 @@ def test_no_references_gives_no_match(name: str) -> None:
 def test_mask_shape_checked() -> None:
     with pytest.raises(LcdError, match="mask shape"):
         registry.create("matcher", "nearest").match(np.zeros((4, 4)), np.ones((4, 3), bool))
+
+
+def _builtin_matchers() -> list[str]:
+    return [p.name for p in registry.list_plugins() if p.kind == "matcher" and p.target.startswith("lcdbench.")]
+
+
+def test_builtin_matchers_are_found() -> None:
+    assert {"seqslam", "openseqslam", "nearest", "oracle"} <= set(_builtin_matchers())
+
+
+@pytest.mark.parametrize("name", _builtin_matchers())
+def test_every_parameter_of_a_builtin_matcher_is_documented(name: str) -> None:
+    cls = registry.load("matcher", name)
+    assert set(cls.param_docs) == set(cls.default_conf), name
+    for key, doc in cls.param_docs.items():
+        assert isinstance(doc, str) and doc.strip() and "\n" not in doc, (name, key)

@@ -110,3 +110,55 @@ def test_trajectory_costs_equal_chain_sums_in_numpy() -> None:
         total = left + right
         want = total if want is None else np.minimum(want, total)
     assert got.tobytes() == want.tobytes()
+
+
+_WARM_UP_SCRIPT = r"""
+import json
+import numpy as np
+from lcdbench.matcher import MatchGeometry
+from lcdbench.matchers import seqslam_kernel as K
+from lcdbench.matchers.seqslam import OpenSeqSLAM, SeqSLAM
+from lcdbench.matchers.streaming import MatrixRows, stream_match
+
+kernels = {"costs": K._costs, "enhance": K._enhance}
+def sigs():
+    return {k: sorted(map(str, f.signatures)) for k, f in kernels.items()}
+before = sigs()
+seconds = {"open": OpenSeqSLAM().warm_up(), "seq": SeqSLAM().warm_up()}
+warm = sigs()
+rng = np.random.default_rng(0)
+n = 70
+xy = np.stack([np.arange(n) * 1.5, np.zeros(n)], axis=1)
+geo = MatchGeometry(xy, xy, 3.0)
+dist = rng.random((n, n)).astype(np.float32)
+revisit = np.arange(n)[None, :] < np.arange(n)[:, None] - 5
+for m in (OpenSeqSLAM(), SeqSLAM(), SeqSLAM({"ds": 0, "contrast_window": 3, "rwindow": 4}), OpenSeqSLAM({"causal": True})):
+    for d in (dist, dist[:17], dist[:1], dist.astype(np.float64)):
+        for allowed in (None, revisit[: len(d)]):
+            m.match(d, allowed, MatchGeometry(xy, xy[: len(d)], 3.0))
+            stream_match(m, MatrixRows(d, allowed), MatchGeometry(xy, xy[: len(d)], 3.0))
+print(json.dumps({"before": before, "warm": warm, "after": sigs(), "seconds": seconds}))
+"""
+
+
+def test_warm_up_compiles_every_signature_a_match_uses() -> None:
+    """In a fresh process: after warm_up, the full and streaming matches of several confs and
+    shapes (one-row blocks, float64 input, masks) add no kernel signature."""
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _WARM_UP_SCRIPT], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["before"] == {"costs": [], "enhance": []}
+    assert got["warm"]["costs"] and got["warm"]["enhance"]
+    assert got["after"] == got["warm"]
+    assert all(isinstance(s, float) and s > 0 for s in got["seconds"].values())
+
+
+def test_warm_up_of_matchers_without_kernels_is_free() -> None:
+    from lcdbench import registry
+
+    assert registry.create("matcher", "nearest").warm_up() == 0.0
+    assert registry.create("matcher", "oracle").warm_up() == 0.0
