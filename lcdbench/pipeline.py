@@ -78,6 +78,7 @@ class _SequenceOutcome:
     features_from_cache: bool = False
     compile_s: dict[str, float] = field(default_factory=dict)
     cache_fill: dict[str, float] = field(default_factory=dict)
+    mapping_wall_s: float = float("nan")
 
 
 @dataclass
@@ -116,6 +117,9 @@ class SequenceDistances:
     features_from_cache: bool = False
     compile_s: dict[str, float] = field(default_factory=dict)
     cache_fill: dict[str, float] = field(default_factory=dict)
+    #: The mapping pass's wall time less its waits for scans (with the time the mapping thread
+    #: waited for a core while scans were read ahead); `mapping_s` is that thread's CPU time.
+    mapping_wall_s: float = float("nan")
 
 
 def _feature_metas(seq: Sequence, descriptor: Descriptor, viewpoints: dict[str, np.ndarray],
@@ -241,12 +245,13 @@ def sequence_distances(
     built_here = bool(sets) and not from_cache
     nan = float("nan")
     mapping_s = most("mapping_s") if built_here else (nan if sets else 0.0)
+    mapping_wall_s = most("mapping_wall_s", nan) if built_here else nan
     scan_s = most("scan_s") if built_here else (nan if sets else 0.0)
     cut_s = most("cut_s") if built_here else (nan if sets else 0.0)
     compile_s = {"mapping": most("compile_s")} if built_here else {}
     cache_fill = {}
     if from_cache:  # the figures of the pass that filled the cache, labelled as such
-        cache_fill = {k: most(k, nan, built=False) for k in ("scan_s", "mapping_s", "cut_s")}
+        cache_fill = {k: most(k, nan, built=False) for k in ("scan_s", "mapping_s", "mapping_wall_s", "cut_s")}
         cache_fill["frames"] = most("frames", nan, built=False)
     sets_in_pass = int(max([int(m.timing.get("sets_in_pass", 0) or 0) for m in sets.values()] or [0]))
     dropped = int(max([int(m.timing.get("dropped_points", 0) or 0) for m in sets.values()] or [0]))
@@ -287,7 +292,7 @@ def sequence_distances(
     return SequenceDistances(
         seq.id, len(seq), xy_yaw, query_vp, dist, None if source is not None else protocol.candidates(len(seq)),
         geometry, scan_s, sets_in_pass, mapping_s, describe_s, n_described, distance_s, from_cache, dropped,
-        K, argmin, cut_s, query_describe_s, source, feats_cached, compile_s, cache_fill,
+        K, argmin, cut_s, query_describe_s, source, feats_cached, compile_s, cache_fill, mapping_wall_s,
     )
 
 
@@ -403,7 +408,7 @@ def _run_sequence(seq: Sequence, resolved: ResolvedRun, descriptor: Descriptor, 
     return _SequenceOutcome(
         arrays, metrics, sd.n_frames, sd.scan_s, sd.sets_in_pass, sd.mapping_s, sd.describe_s, sd.n_described,
         sd.distance_s + matching_s, sd.maps_from_cache, matcher.resolved(), sd.dropped_points, sd.cut_s,
-        sd.query_describe_s, sd.features_from_cache, compile_s, sd.cache_fill,
+        sd.query_describe_s, sd.features_from_cache, compile_s, sd.cache_fill, sd.mapping_wall_s,
     )
 
 
@@ -429,6 +434,9 @@ def _timings(outcomes: dict[str, _SequenceOutcome], rotations: int, threads: int
             cached.append(stage)
         elif len(ran) < len(os_):
             partly.append(stage)
+    walled = [o for o in os_ if not np.isnan(o.mapping_wall_s)]
+    timings["mapping_wall_ms_per_frame"] = (1e3 * sum(o.mapping_wall_s for o in walled)
+                                            / max(1, sum(o.n_frames for o in walled))) if walled else None
     described = [o for o in os_ if not np.isnan(o.describe_s)]
     timings["descriptor_ms_per_frame"] = (1e3 * sum(o.describe_s for o in described)
                                           / max(1, sum(o.n_described for o in described))) if described else None
@@ -449,7 +457,7 @@ def _timings(outcomes: dict[str, _SequenceOutcome], rotations: int, threads: int
     if fills:
         frames = sum(f.get("frames") or 0 for f in fills) or n_frames
         timings["cache_fill"] = {f"{k[:-2]}_ms_per_frame": 1e3 * sum(f.get(k) or 0.0 for f in fills) / frames
-                                 for k in ("scan_s", "mapping_s", "cut_s")}
+                                 for k in ("scan_s", "mapping_s", "mapping_wall_s", "cut_s")}
     timings["threads"] = threads
     timings["n_frames"] = n_frames
     return timings

@@ -71,3 +71,11 @@ def test_source_tree_imports_its_plugins_without_an_editable_install() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out[0] == str(repo / "descriptors" / "sad.py") and out[1] == str(repo / "lcdbench" / "__init__.py")
+
+
+def test_every_subpackage_is_in_the_wheel(wheel: zipfile.ZipFile) -> None:
+    """A package folder left out of pyproject's list installs nowhere but in editable mode."""
+    names = set(wheel.namelist())
+    for init in (REPO / "lcdbench").rglob("__init__.py"):
+        rel = init.relative_to(REPO).as_posix()
+        assert rel in names, f"{rel} missing from the wheel: add its package to pyproject.toml"

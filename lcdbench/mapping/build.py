@@ -186,8 +186,12 @@ def extract_view_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spe
         compile_s = warm_up_mapper(conf)
         timed = TimedSequence(sequence)
         t0 = time.perf_counter()
-        built, cut_s = build_view_maps(timed, todo, spec, conf, no_cells=set(extra), timed=True)
-        timing = {"mapping_s": time.perf_counter() - t0 - timed.read_s, "scan_s": timed.read_s, "cut_s": cut_s,
+        built, cut_s, cpu_s = build_view_maps(timed, todo, spec, conf, no_cells=set(extra), timed=True)
+        # mapping_s: this thread's CPU time of the mapping work, what the mapping benchmarks
+        # measure; mapping_wall_s: the pass's wall time less the waits for scans, which also holds
+        # the time the mapping thread waited for a core while the scan read-ahead ran
+        timing = {"mapping_s": cpu_s, "mapping_wall_s": time.perf_counter() - t0 - timed.read_s,
+                  "scan_s": timed.read_s, "cut_s": cut_s,
                   "sets_in_pass": len(todo), "frames": n, "dropped_points": dropped_points(sequence),
                   "compile_s": compile_s}
         for name, maps in built.items():
@@ -302,7 +306,9 @@ def build_view_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spec:
     Sets at the same positions (x, y of every frame; e.g. a set and its extra headings) are cut
     together, all their headings in one vectorised step. Sets in `no_cells` store no cells
     (an empty `cell_rel`). Returns name -> ViewMaps, and with `timed` also the seconds spent
-    cutting.
+    cutting and the seconds of all of this thread's mapping work (inserting, cutting, packing;
+    reading scans apart), both in CPU time of the thread: what the mapping benchmarks measure,
+    whatever else runs beside it.
     """
     mapper = LocalMapper(conf)
     res, radius = mapper.res, mapper.radius
@@ -326,12 +332,14 @@ def build_view_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spec:
         keep = tuple(j for j, name in enumerate(names) if name in cells)
         heads = np.stack([viewpoints[name][:, 2] for name in names], axis=1) if n else np.zeros((0, len(names)))
         plan.append((names, keep, viewpoints[names[0]][:, :2], heads))
-    cut_s = 0.0
+    cut_s = cpu_s = 0.0
     scans = iter_points(sequence, range(n), kernel_threads(os.cpu_count() or 1))
     for i in progress(range(n), desc=f"local maps {sequence.id}", total=n, unit="frame"):
-        mapper.insert(next(scans), poses[i])
+        points = next(scans)
+        c0 = time.thread_time()
+        mapper.insert(points, poses[i])
         keys = mapper.occupied_keys()
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         for names, keep, xy, heads in plan:
             top, vox, near = cut_views(keys, anchors[i], res, radius, xy[i], heads[i], sensor_z[i], spec, near_of=keep)
             for j, name in enumerate(names):
@@ -339,7 +347,8 @@ def build_view_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spec:
                 voxs[name][i] = np.packbits(vox[j].reshape(-1))
             for j, rel in zip(keep, near):
                 cells[names[j]].append(rel.astype(dtype))
-        cut_s += time.perf_counter() - t0
+        cut_s += time.thread_time() - t0
+        cpu_s += time.thread_time() - c0
     out = {}
     for name, vp in viewpoints.items():
         # stored column by column (3, m): zlib packs it ~6x smaller and ~4x faster than rows
@@ -356,4 +365,4 @@ def build_view_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spec:
             sensor_z=sensor_z,
             viewpoints=vp,
         )
-    return (out, cut_s) if timed else out
+    return (out, cut_s, cpu_s) if timed else out

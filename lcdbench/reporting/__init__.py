@@ -48,7 +48,7 @@ def make_report(paths: list[str | Path], output: str | Path, fmt: str = "md", fi
     if fmt == "json":
         atomic_write_bytes(output, agg.to_json(orient="records", indent=2).encode())
         return output
-    from ..pipeline import dataset_tag
+    from ..runconfig import dataset_tag
     from .markdown import Part, render
 
     families = available_families()

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
-from ..pipeline import fingerprint_diff
+from ..runconfig import fingerprint_diff
 from ..result import RESULT_FILE, Result
 from .stages import CACHED, STAGES, measured_figure, stage_status
 
