@@ -12,7 +12,7 @@ from .dataset import (Dataset, DropCounter, Frame, RecordingDataset, RecordingSe
                       drop_invalid_points)
 
 __all__ = ["Dataset", "DropCounter", "Frame", "HeadSequence", "RecordingDataset", "RecordingSequence", "Sequence",
-           "SlicedSequence", "TimedSequence", "drop_invalid_points", "dropped_points", "frame_slice", "hash_arrays",
+           "SlicedSequence", "TimedSequence", "drop_invalid_points", "dropped_points", "hash_arrays",
            "iter_points", "pose_xy_yaw"]
 
 class SlicedSequence(Sequence):
@@ -64,28 +64,6 @@ class HeadSequence(SlicedSequence):
     def __init__(self, base: Sequence, n: int) -> None:
         super().__init__(base, slice(0, max(0, int(n))))
         self.n = len(self)
-
-
-def frame_slice(text: str) -> slice:
-    """`--frames` as a slice: `N` (the first N frames) or `START:STOP[:STEP]` (Python slice
-    syntax, parts optional, step >= 1); ConfigError otherwise."""
-    from .errors import ConfigError
-
-    parts = text.strip().split(":")
-    try:
-        vals = [int(p) if p.strip() else None for p in parts]
-    except ValueError:
-        raise ConfigError(f"--frames {text!r}: expected N or START:STOP[:STEP] (integers)") from None
-    if len(vals) == 1:
-        if vals[0] is None or vals[0] < 0:
-            raise ConfigError(f"--frames {text!r}: expected a frame count >= 0")
-        return slice(0, vals[0])
-    if len(vals) > 3:
-        raise ConfigError(f"--frames {text!r}: expected N or START:STOP[:STEP]")
-    s = slice(*vals)
-    if s.step is not None and s.step < 1:
-        raise ConfigError(f"--frames {text!r}: the step must be >= 1")
-    return s
 
 
 def dropped_points(seq: Sequence) -> int:

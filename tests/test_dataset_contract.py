@@ -130,18 +130,6 @@ def test_slice_identities(frames: Frames) -> None:
         F.SlicedSequence(frames, slice(None, None, -1))
 
 
-@pytest.mark.parametrize("text, want", [("40", slice(0, 40)), ("10:50", slice(10, 50)), ("10:50:5", slice(10, 50, 5)),
-                                        (":50", slice(None, 50)), ("100:", slice(100, None)), ("::2", slice(None, None, 2))])
-def test_frame_slice(text: str, want: slice) -> None:
-    assert F.frame_slice(text) == want
-
-
-@pytest.mark.parametrize("text", ["a", "1:2:3:4", "-5", "1:9:0", "1:9:-1", "1.5:3"])
-def test_bad_frame_slices(text: str) -> None:
-    with pytest.raises(ConfigError, match="--frames"):
-        F.frame_slice(text)
-
-
 # -- the contract module and its re-exports ------------------------------------------------
 def test_frames_re_exports_the_contract() -> None:
     from lcdbench.datasets import folder, spec
@@ -167,3 +155,34 @@ def test_folder_identity_is_unchanged_by_the_frame_option(frames: Frames, tmp_pa
     h.update((d / "poses.txt").read_bytes())
     assert seq.identity() == "folder-" + h.hexdigest()[:16]
     assert FolderDataset(f"{d},frame=lidar").open("d").identity() != seq.identity()
+
+
+def test_kitti_identity_is_unchanged_by_the_recording_base(frames: Frames, tmp_path: Path) -> None:
+    from recordings import kitti_layout
+
+    from lcdbench.datasets.kitti import KittiDataset
+
+    few = Frames("00", [s[:100] for s in frames.scans[:3]], frames.poses[:3], frames.times[:3])
+    root = kitti_layout(tmp_path / "k", few)
+    h = hashlib.sha256()
+    for f in sorted((root / "sequences/00/velodyne").glob("*.bin")):
+        st = f.stat()
+        h.update(f"{f.name}:{st.st_size}:{st.st_mtime_ns};".encode())
+    for rel in ("sequences/00/calib.txt", "poses/00.txt", "sequences/00/times.txt"):
+        h.update((root / rel).read_bytes())
+    assert KittiDataset(str(root)).open("00").identity() == "kitti-" + h.hexdigest()[:16]
+
+
+def test_bag_identity_is_unchanged_by_the_new_options(frames: Frames, tmp_path: Path) -> None:
+    pytest.importorskip("rosbags")
+    from recordings import write_bag
+
+    from lcdbench.datasets.rosbag import RosbagDataset
+
+    few = Frames("00", [s[:100] for s in frames.scans[:3]], frames.poses[:3], frames.times[:3])
+    bag = write_bag(tmp_path / "b.bag", few, ros=1)
+    opts = {"topic": None, "poses": None, "world_frame": None, "tolerance": 0.1}
+    h = hashlib.sha256(repr(sorted((k, str(v)) for k, v in opts.items())).encode())
+    st = bag.stat()
+    h.update(f"{bag.name}:{st.st_size}:{st.st_mtime_ns}".encode())
+    assert RosbagDataset(str(bag)).open("b").identity() == "rosbag-" + h.hexdigest()[:16]

@@ -94,15 +94,16 @@ def find_calib(traj: Trajectory, calib: Path | None, frame: str) -> Path | None:
     return None
 
 
-def to_lidar_frame(traj: Trajectory, calib: Path | None = None, frame: str = "auto") -> Path | None:
+def to_lidar_frame(traj: Trajectory, calib: Path | None = None, frame: str = "auto",
+                   hint: str = DATASET_HINT) -> Path | None:
     """Turn `traj.poses` into LiDAR poses in place: with the calibration `find_calib` finds (KITTI
-    camera poses -> LiDAR poses with its Tr), else as given after `check_pose_frame`. Returns the
-    calibration file used (None when none)."""
+    camera poses -> LiDAR poses with its Tr), else as given after `check_pose_frame` (whose error
+    tells the user `hint`). Returns the calibration file used (None when none)."""
     from .kitti import camera_to_lidar, read_calib
 
     used = find_calib(traj, calib, frame)
     if used is None:
-        check_pose_frame(traj.path or "poses", traj.poses, False, frame, traj.format)
+        check_pose_frame(traj.path or "poses", traj.poses, False, frame, traj.format, hint)
         return None
     traj.poses = camera_to_lidar(traj.poses, read_calib(used)["Tr"])
     return used
