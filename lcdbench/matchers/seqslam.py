@@ -88,7 +88,9 @@ both in compiled loops (`seqslam_kernel.py`, numba, without the GIL). The blocks
 into one run of consecutive blocks per core (at most OMP_NUM_THREADS), each run in a thread
 with its own buffer; every row is enhanced and every cost summed exactly as in a single run,
 so the result does not depend on the split. No (n_query, n_ref) intermediate is allocated
-beyond the input.
+beyond the input. The streaming path (`lcdbench.matchers.streaming`) runs the same block loop
+on blocks of distance rows handed with the ds rows their windows reach (`_stream_plan`,
+`_match_block`) and step 3 once over all of them (`_finish`).
 """
 
 from __future__ import annotations
