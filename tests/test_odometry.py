@@ -71,8 +71,8 @@ def test_folder_with_odometry_poses_says_it_is_not_ground_truth(frames: Frames, 
     np.testing.assert_allclose(first[0], np.eye(4), atol=1e-9)  # the first scan's frame is the world
     # a second open reads the cached trajectory
     np.testing.assert_array_equal(FolderDataset(f"{folder},poses=odometry").open("drive").poses, first)
-    r = CliRunner().invoke(cli, ["run", "-d", "sad", "-p", "T1_R1", "--dataset", f"folder:{folder},poses=odometry",
-                                 "-o", str(tmp_path / "out")])
+    r = CliRunner().invoke(cli, ["run", "-d", "sad", "-p", "T1_R1", "--matcher", "nearest",  # 12 frames: no SeqSLAM window
+                                 "--dataset", f"folder:{folder},poses=odometry", "-o", str(tmp_path / "out")])
     assert r.exit_code == 0, r.output
     data = json.loads((tmp_path / "out" / "result.json").read_text())
     assert data["dataset_notes"]["drive"]["ground_truth"] == GROUND_TRUTH_NOTE

@@ -89,10 +89,12 @@ def test_peers_read_scans_by_default_and_map_cells_on_request(tmp_path: Path, de
     from lcdbench.protocol import load_protocol
 
     proto = load_protocol("T1_R1")
-    on_scan = run(RunConfig(descriptor=descriptor, protocol=proto, sequences=("00",), frames=20), tmp_path / "s")
+    # nearest: 20 frames are fewer than SeqSLAM's window
+    on_scan = run(RunConfig(descriptor=descriptor, protocol=proto, sequences=("00",), frames=20, matcher="nearest"),
+                  tmp_path / "s")
     assert on_scan.timings["viewpoint_sets_per_mapping_pass"] == 0  # no local map built
     assert on_scan.timings["scan_ms_per_frame"] > 0
-    on_cells = run(RunConfig(descriptor=descriptor, protocol=proto, sequences=("00",), frames=20,
+    on_cells = run(RunConfig(descriptor=descriptor, protocol=proto, sequences=("00",), frames=20, matcher="nearest",
                              descriptor_conf={"input": "points"}), tmp_path / "c")
     assert on_cells.timings["viewpoint_sets_per_mapping_pass"] == 2
     assert not np.array_equal(on_scan.arrays["score"], on_cells.arrays["score"])
