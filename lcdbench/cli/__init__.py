@@ -55,14 +55,11 @@ def _register() -> None:
 _register()
 
 
-#: The command line this process was started with (recorded in result.json), when run as `lcdbench`.
-INVOCATION: str | None = None
-
-
 def main() -> None:
     """Console-script entry point."""
     import shlex
 
-    global INVOCATION
-    INVOCATION = shlex.join(["lcdbench", *sys.argv[1:]])
+    from . import _common
+
+    _common.INVOCATION = shlex.join(["lcdbench", *sys.argv[1:]])
     cli(prog_name="lcdbench")

@@ -7,6 +7,15 @@ import click
 from .. import defaults
 from ..errors import NotImplementedYet
 
+#: The command line this process was started with (recorded in result.json), when run as `lcdbench`.
+INVOCATION: str | None = None
+
+
+def invocation() -> str | None:
+    """The command line of this process (`lcdbench ...`), or None when not started as lcdbench."""
+    return INVOCATION
+
+
 dataset_option = click.option(
     "--dataset", default=defaults.DATASET, show_default=True,
     help="Dataset spec: 'sim' (embedded simulator, SIMULATED data), 'kitti:ROOT', 'folder:PATH[,KEY=VALUE...]' "

@@ -51,7 +51,7 @@ def command(descriptors: str, protocols: str, dataset: str, seeds: int, jobs: in
     from ..bench import expand_descriptors, grid, run_grid
     from ..executors import local_executor
     from ..protocol import expand_protocols
-    from . import INVOCATION
+    from ._common import invocation
 
     if jobs < 1:
         raise LcdError(f"--jobs must be >= 1, got {jobs}")
@@ -64,7 +64,7 @@ def command(descriptors: str, protocols: str, dataset: str, seeds: int, jobs: in
 
     matchers = [m.strip() for m in matcher.split(",") if m.strip()]
     cells = grid(expand_descriptors(descriptors), expand_protocols(protocols), seeds, out,
-                 dataset=dataset, matcher=matchers, sequences=tuple(sequences), frames=frames, command=INVOCATION,
+                 dataset=dataset, matcher=matchers, sequences=tuple(sequences), frames=frames, command=invocation(),
                  descriptor_conf=parse_settings(dsets, "--set"), matcher_conf=parse_settings(msets, "--matcher-set"),
                  rotations=_int_list(rotations, "--rotations"), map_frames=_frame_list(map_frames))
     if executor == "dask":

@@ -101,7 +101,8 @@ def describe_plugin(info: Any) -> str:
         what = f"options (--dataset {info.name}:ARG,KEY=VALUE)"
     else:
         defaults = getattr(cls, "default_conf", None)
-        what = "parameters (--set KEY=VALUE)"
+        flag = "--matcher-set" if info.kind == "matcher" else "--set"
+        what = f"parameters ({flag} KEY=VALUE)"
     if defaults:
         rows = parameter_rows(dict(defaults), dict(getattr(cls, "param_docs", None) or {}))
         blocks.append(f"{what}:\n" + tabulate(rows, headers=["parameter", "default", "meaning"], tablefmt="github"))

@@ -67,10 +67,10 @@ def command(ctx: click.Context, results: tuple[str, ...], output: str, fmt: str,
     K; the protocol ceiling. Every table has an ORACLE upper-bound row, recomputed from the
     runs' saved viewpoints (true poses), never a method."""
     from ..reporting import make_report
-    from . import INVOCATION
+    from ._common import invocation
 
     extra = _sample_figures(ctx, sample_sequence, sample_frames) if (samples and figures) else None
     text = Path(notes).read_text() if notes else None
     path = make_report(list(results), output, fmt=fmt, figures=figures, sample_figures=extra, notes=text,
-                       command=INVOCATION)
+                       command=invocation())
     click.echo(f"wrote {path}")

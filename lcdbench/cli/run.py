@@ -58,8 +58,8 @@ def command(descriptor: str, protocol: str, dataset: str, sequences: tuple[str, 
                        matcher=matcher, frames=frames, descriptor_conf=parse_settings(dsets, "--set"),
                        matcher_conf=parse_settings(msets, "--matcher-set"), rotations=rotations,
                        mapper_conf={} if map_frame == defaults.MAP_FRAME else {"frame": map_frame})
-    from . import INVOCATION
+    from ._common import invocation
 
-    result = run(config, out, command=INVOCATION, overwrite=overwrite)
+    result = run(config, out, command=invocation(), overwrite=overwrite)
     click.echo(run_summary(result))
     click.echo(f"\nsaved {result.info['run_dir']}")

@@ -62,7 +62,7 @@ def command(features: str, poses: str, protocol: str, matcher: str, msets: tuple
     proto = load_protocol(protocol)
     if seed is not None:
         proto = proto.with_seed(seed)
-    from . import INVOCATION
+    from ._common import invocation
 
     executor = executor or ("dask" if scheduler else "local")
     if scheduler and executor != "dask":
@@ -71,7 +71,7 @@ def command(features: str, poses: str, protocol: str, matcher: str, msets: tuple
         raise LcdError(f"--jobs must be >= 1, got {jobs}")
     run = functools.partial(score, features, poses, proto, matcher=matcher,
                             matcher_conf=parse_settings(msets, "--matcher-set"), out_dir=out, calib=calib, name=name,
-                            sequence=sequence, distance=distance, simulated=simulated, command=INVOCATION,
+                            sequence=sequence, distance=distance, simulated=simulated, command=invocation(),
                             streaming=streaming, prefilter=prefilter, band=band)
     if executor == "dask":
         from ..executors_dask import DaskExecutor
