@@ -26,7 +26,7 @@ from .executors import Executor
 from .locks import claim
 from .maps import MAP_INPUTS, MapSpec
 from .runconfig import (RunConfig, default_run_dir, effective_rotations, fingerprint, fingerprint_diff,
-                        fingerprint_fields, run_name)
+                        fingerprint_fields, parse_frames, run_name)
 from .pipeline import open_sequence, run, run_label
 from .protocol import Protocol
 from .result import Result
@@ -127,6 +127,7 @@ def grid(
     frames_of_map = [map_frames] if isinstance(map_frames, str) else list(map_frames)
     if seeds < 1:
         raise ConfigError(f"--seeds must be >= 1, got {seeds}")
+    frames = parse_frames(frames)
     matchers = [matcher] if isinstance(matcher, str) else list(matcher)
     dconf = tuple(sorted((descriptor_conf or {}).items()))
     mconf = tuple(sorted((matcher_conf or {}).items()))

@@ -111,6 +111,11 @@ class Matcher(ABC):
         """The parameters the last `match` actually used (e.g. windows converted to frames)."""
         return {}
 
+    def window_frames(self) -> int:
+        """How many consecutive query frames the last `match` read for one query (1: each query
+        on its own). A sequence shorter than this cannot be measured (the run refuses it)."""
+        return 1
+
     def param_hash(self) -> str:
         """Digest of name and conf."""
         return digest({"name": self.name, "conf": self.conf})

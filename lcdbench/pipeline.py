@@ -384,12 +384,13 @@ def check_measurable(seq_id: str, n: int, xy: np.ndarray, protocol: Protocol) ->
 
 
 def check_window(seq_id: str, n: int, matcher: Any) -> None:
-    """A sequence shorter than the matcher's resolved window (SeqSLAM's `ds`) is a ConfigError:
-    every trajectory would be clipped, and its scores would measure the clipping."""
-    window = (matcher.resolved() or {}).get("ds")
-    if isinstance(window, (int, np.integer)) and n < int(window):
-        raise ConfigError(f"sequence {seq_id}: {n} frames: fewer than the {int(window)}-frame window of matcher "
-                          f"{matcher.name!r} (ds); use more frames or a smaller --matcher-set ds=")
+    """A sequence shorter than the matcher's resolved window (SeqSLAM's ds + 1 frames) is a
+    ConfigError: every trajectory would be clipped, and its scores would measure the clipping."""
+    window = int(matcher.window_frames()) if hasattr(matcher, "window_frames") else 1
+    if n < window:
+        raise ConfigError(f"sequence {seq_id}: {n} frames: fewer than the {window}-frame window of matcher "
+                          f"{matcher.name!r} (resolved: {matcher.resolved()}); use more frames or a smaller "
+                          "--matcher-set ds=")
 
 
 def _run_sequence(seq: Sequence, resolved: ResolvedRun, descriptor: Descriptor, matcher: Any) -> _SequenceOutcome:
@@ -505,9 +506,10 @@ def check_out_dir(out: Path, overwrite: bool) -> None:
 
 def open_sequence(dataset: Any, sequence: str, frames: int | str | None) -> Sequence:
     """A dataset's sequence, cut to `frames` (N, or START:STOP[:STEP])."""
-    from .runconfig import frames_slice
+    from .runconfig import frames_slice, parse_frames
 
     seq = dataset.open(sequence)
+    frames = parse_frames(frames)
     if frames is None:
         return seq
     if isinstance(frames, int):

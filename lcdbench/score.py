@@ -92,7 +92,9 @@ def load_poses(path: str | Path, calib: str | Path | None = None, frame: str = "
     traj = read_trajectory(path)
     if calib is not None and traj.format != "kitti":
         raise ConfigError(f"{path}: --calib turns KITTI camera poses into LiDAR poses; these are {traj.format} poses")
-    to_lidar_frame(traj, None if calib is None else Path(calib), frame)
+    to_lidar_frame(traj, None if calib is None else Path(calib), frame,
+                   hint="pass --calib FILE (a KITTI calib.txt with Tr), put calib.txt beside the poses file, or "
+                        "--pose-frame lidar if they are LiDAR poses")
     return traj.poses
 
 

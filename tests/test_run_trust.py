@@ -162,12 +162,12 @@ def test_runs_that_cannot_measure_are_refused(tmp_path: Path, args: list[str], m
 
 
 def test_window_edge_is_accepted(tmp_path: Path) -> None:
-    """Exactly the window's frames measure (the check is `<`, not `<=`)."""
-    res = run(RunConfig(descriptor="sad", protocol=load_protocol("T1_R1"), sequences=("00",), frames=40,
+    """Exactly the window's frames measure (the check is `<`, not `<=`): ds = 40 reads 41 frames."""
+    res = run(RunConfig(descriptor="sad", protocol=load_protocol("T1_R1"), sequences=("00",), frames=41,
                         matcher_conf={"ds": 40}), tmp_path / "r")
     assert res.info["matcher_resolved"]["00"]["ds"] == 40
-    with pytest.raises(ConfigError, match="39 frames: fewer than the 40-frame window"):
-        run(RunConfig(descriptor="sad", protocol=load_protocol("T1_R1"), sequences=("00",), frames=39,
+    with pytest.raises(ConfigError, match="40 frames: fewer than the 41-frame window"):
+        run(RunConfig(descriptor="sad", protocol=load_protocol("T1_R1"), sequences=("00",), frames=40,
                       matcher_conf={"ds": 40}), tmp_path / "s")
 
 

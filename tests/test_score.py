@@ -157,3 +157,23 @@ def test_noisy_protocol_needs_query_features(tmp_path: Path) -> None:
     r = CliRunner().invoke(cli, ["score", "-f", str(tmp_path / "f.npy"), "-P", str(tmp_path / "p.txt"), "-p", NOISY])
     assert r.exit_code == 2 and "'ref' and 'query'" in r.output
 
+
+
+def test_camera_frame_poses_need_a_calibration(sad_run: tuple[Result, Path], tmp_path: Path) -> None:
+    """KITTI camera poses without a calibration are refused (they would score on the wrong plane);
+    a calib.txt beside them is used as --calib is; --pose-frame lidar takes them as given."""
+    import shutil
+
+    res, tmp = sad_run
+    shutil.copy(tmp / "00.txt", tmp_path / "00.txt")
+    args = ["score", "-f", str(tmp / "sad.npz"), "-P", str(tmp_path / "00.txt"), "-p", NOISY, "--distance", "sad"]
+    r = CliRunner().invoke(cli, [*args, "-o", str(tmp_path / "a")])
+    assert r.exit_code == 2 and "00.txt" in r.output and "--calib" in r.output, r.output
+    assert len(r.output.strip().splitlines()) == 1 and not (tmp_path / "a").exists()
+    assert CliRunner().invoke(cli, [*args, "--pose-frame", "lidar", "-o", str(tmp_path / "b")]).exit_code == 0
+    shutil.copy(tmp / "calib.txt", tmp_path / "calib.txt")
+    r = CliRunner().invoke(cli, [*args, "-o", str(tmp_path / "c")])
+    assert r.exit_code == 0, r.output
+    got = Result.load(tmp_path / "c")
+    assert same(got.metrics, res.metrics)
+    np.testing.assert_array_equal(got.arrays["pred_ref"], res.arrays["pred_ref"])

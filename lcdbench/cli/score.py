@@ -22,6 +22,10 @@ from ._common import parse_settings
 @click.option("--matcher-set", "msets", multiple=True, metavar="KEY=VALUE", help="Matcher parameter (repeatable).")
 @click.option("--calib", type=click.Path(dir_okay=False), default=None,
               help="KITTI calib.txt: KITTI camera poses become LiDAR poses with its Tr (as the kitti dataset does).")
+@click.option("--pose-frame", "pose_frame", type=click.Choice(["auto", "camera", "lidar"]), default="auto",
+              show_default=True, help="The poses' frame: auto (KITTI poses that move like a camera's need a "
+                                      "calibration), camera (a calibration is required) or lidar (taken as given).")
+@click.option("--overwrite", is_flag=True, help="Replace a finished run in the run folder (without it, that is an error).")
 @click.option("--name", default=None, help="Descriptor name in the result (external:<name>; default: the features file's stem).")
 @click.option("--sequence", "-s", default=None, help="Sequence id in the result (default: the poses file's stem).")
 @click.option("--distance", default=defaults.SCORE_DISTANCE, show_default=True,
@@ -45,7 +49,7 @@ from ._common import parse_settings
 @click.option("--out", "-o", type=click.Path(file_okay=False), default=None,
               help=f"Run folder (default: {defaults.RESULTS_DIR}/file-<poses>/external-<name>__<protocol>__<matcher>__...).")
 def command(features: str, poses: str, protocol: str, matcher: str, msets: tuple[str, ...], calib: str | None,
-            name: str | None, sequence: str | None, distance: str, seed: int | None, simulated: bool,
+            pose_frame: str, overwrite: bool, name: str | None, sequence: str | None, distance: str, seed: int | None, simulated: bool,
             streaming: str, prefilter: int | None, band: int | None, executor: str | None, scheduler: str | None,
             jobs: int, out: str | None) -> None:
     """Score FEATURES computed anywhere against POSES under a protocol and matcher.
@@ -72,7 +76,7 @@ def command(features: str, poses: str, protocol: str, matcher: str, msets: tuple
     run = functools.partial(score, features, poses, proto, matcher=matcher,
                             matcher_conf=parse_settings(msets, "--matcher-set"), out_dir=out, calib=calib, name=name,
                             sequence=sequence, distance=distance, simulated=simulated, command=invocation(),
-                            streaming=streaming, prefilter=prefilter, band=band)
+                            streaming=streaming, prefilter=prefilter, band=band, frame=pose_frame, overwrite=overwrite)
     if executor == "dask":
         from ..executors_dask import DaskExecutor
 

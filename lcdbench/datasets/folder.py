@@ -147,6 +147,15 @@ class FolderDataset(RecordingDataset):
     a folder of such folders holds one sequence each."""
 
     name = "folder"
+    spec_options = FOLDER_OPTIONS
+    param_docs = {
+        "poses": "the trajectory file in the folder (KITTI or TUM), or 'odometry' (kiss-icp from the scans)",
+        "format": "the trajectory's format: auto (from the line length), kitti or tum",
+        "times": "a file of scan times in seconds (default: times.txt, else the file names)",
+        "calib": "a KITTI calib.txt whose Tr turns camera poses into LiDAR poses (default: calib.txt beside KITTI poses)",
+        "tolerance": "seconds within which a pose is paired with a scan's time",
+        "frame": "the poses' frame: auto (camera-like KITTI poses without calib are an error), camera or lidar",
+    }
 
     def __init__(self, arg: str | None = None) -> None:
         super().__init__(arg)

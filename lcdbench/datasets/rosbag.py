@@ -327,6 +327,15 @@ class RosbagDataset(RecordingDataset):
     one sequence a bag."""
 
     name = "rosbag"
+    spec_options = ROSBAG_OPTIONS
+    param_docs = {
+        "topic": "the sensor_msgs/PointCloud2 topic (default: the only one in the bag)",
+        "poses": "a pose topic (Odometry, PoseStamped, PoseWithCovarianceStamped), 'tf', a TUM/KITTI file, or 'odometry'",
+        "world_frame": "with poses=tf: the frame the /tf chain starts from (default: the tree's root)",
+        "tolerance": "seconds within which a pose is paired with a scan's header stamp",
+        "calib": "with a KITTI poses file: a calib.txt whose Tr turns camera poses into LiDAR poses",
+        "frame": "with a KITTI poses file: auto, camera or lidar (as for folder:)",
+    }
 
     def __init__(self, arg: str | None = None) -> None:
         super().__init__(arg)

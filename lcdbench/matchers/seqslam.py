@@ -311,6 +311,10 @@ class SeqSLAM(Matcher):
         """Frame counts (and frame spacing) the last match used."""
         return dict(self._resolved)
 
+    def window_frames(self) -> int:
+        """The ds + 1 query frames of a trajectory (after a match resolved ds)."""
+        return int(self._resolved.get("ds", 0)) + 1 if self._resolved else 1
+
     # -- trajectory costs of one block of queries -------------------------------------------
     def _block_costs(
         self,
