@@ -132,7 +132,7 @@ def _feature_metas(seq: Sequence, descriptor: Descriptor, viewpoints: dict[str, 
 
     if not feature_cache.enabled():
         return {}
-    code, phash = plugin_code(type(descriptor)), descriptor.param_hash()
+    code, phash = plugin_code(type(descriptor), registry.distribution("descriptor", descriptor.name)), descriptor.param_hash()
     if code.startswith("unhashable:"):
         return {}
     needs_scan = "scan" in descriptor.inputs

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import ast
 import functools
-import importlib.util
 import sys
 import uuid
 from pathlib import Path
@@ -29,16 +28,17 @@ from .hashing import bytes_digest
 _PROCESS = uuid.uuid4().hex[:12]
 
 
-def plugin_code(obj: Any) -> str:
+def plugin_code(obj: Any, distribution: str | None = None) -> str:
     """`<digest>` of a plugin class's (or function's) source, with `@<dist>==<version>` of the
-    installing distribution where there is one; `unhashable:<module>` when it has no file."""
+    installing distribution where there is one (`distribution`, e.g. from the plugin's entry
+    point, saves looking it up); `unhashable:<module>:<process>` when it has no file."""
     module = sys.modules.get(getattr(obj, "__module__", "") or "")
     path = getattr(module, "__file__", None)
     if module is None or not path or not Path(path).is_file():
         return f"unhashable:{getattr(obj, '__module__', '?')}:{_PROCESS}"
     files = _module_closure(module.__name__, str(Path(path).resolve()))
     code = bytes_digest(*(f"{rel}\0".encode() + Path(f).read_bytes() for rel, f in files))
-    dist = _distribution(module.__name__)
+    dist = distribution or _distribution(module.__name__)
     return f"{code}@{dist}" if dist else code
 
 
@@ -60,8 +60,8 @@ def _module_closure(name: str, path: str) -> tuple[tuple[str, str], ...]:
         for dep in _imports(mod, file):
             if not (dep == package or dep.startswith(package + ".")):
                 continue
-            dep_file = _module_file(dep)
-            if dep_file and Path(dep_file).is_relative_to(folder) and dep_file not in seen.values():
+            dep_file = _module_file(dep, package, folder)
+            if dep_file and dep_file not in seen.values():
                 todo.append((dep, dep_file))
     return tuple(sorted((str(Path(f).relative_to(folder)), f) for f in seen.values()))
 
@@ -92,16 +92,15 @@ def _imports(module: str, path: str) -> list[str]:
     return out
 
 
-def _module_file(name: str) -> str | None:
-    mod = sys.modules.get(name)
-    f = getattr(mod, "__file__", None) if mod is not None else None
-    if f is None:
-        try:
-            spec = importlib.util.find_spec(name)
-        except (ImportError, ValueError, AttributeError):
-            return None
-        f = spec.origin if spec is not None and spec.has_location else None
-    return str(Path(f).resolve()) if f and f.endswith(".py") else None
+def _module_file(name: str, package: str, folder: Path) -> str | None:
+    """The source file of module `name` of `package` (whose files lie in `folder`), found on disk
+    without importing anything: `folder/a/b.py` or `folder/a/b/__init__.py` for `package.a.b`."""
+    rel = name[len(package):].lstrip(".")
+    base = folder.joinpath(*rel.split(".")) if rel else folder
+    for f in (base.with_suffix(".py") if rel else None, base / "__init__.py"):
+        if f is not None and f.is_file():
+            return str(f.resolve())
+    return None
 
 
 @functools.lru_cache(maxsize=None)

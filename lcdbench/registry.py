@@ -60,6 +60,15 @@ def list_plugins() -> list[PluginInfo]:
     return out
 
 
+def distribution(kind: str, name: str) -> str | None:
+    """`name==version` of the distribution that registers the plugin, or None (unknown plugin,
+    or an entry point without one)."""
+    ep = _entry_points(kind).get(name)
+    if ep is None or ep.dist is None:
+        return None
+    return f"{ep.dist.name}=={ep.dist.version}"
+
+
 def load(kind: str, name: str) -> Any:
     """The class (or factory) registered under `name`; unknown names list the known ones."""
     eps = _entry_points(kind)

@@ -200,6 +200,7 @@ def fingerprint_fields(run: RunConfig | ResolvedRun, descriptor: Any = None, mat
     config = resolved.config
     descriptor = descriptor or registry.create("descriptor", config.descriptor, config.descriptor_conf)
     matcher = matcher or registry.create("matcher", config.matcher, config.matcher_conf)
+    dataset_name = config.dataset.partition(":")[0]
     cfg = config.to_dict()
     # the K actually searched; keys added later enter only when not at their default
     cfg["rotations"] = resolved.rotations
@@ -211,9 +212,10 @@ def fingerprint_fields(run: RunConfig | ResolvedRun, descriptor: Any = None, mat
         "config": cfg,
         "descriptor": descriptor.param_hash(),
         "matcher": matcher.param_hash(),
-        "descriptor_code": plugin_code(type(descriptor)),
-        "matcher_code": plugin_code(type(matcher)),
-        "dataset_code": plugin_code(registry.load("dataset", config.dataset.partition(":")[0])),
+        "descriptor_code": plugin_code(type(descriptor), registry.distribution("descriptor", config.descriptor)),
+        "matcher_code": plugin_code(type(matcher), registry.distribution("matcher", config.matcher)),
+        "dataset_code": plugin_code(registry.load("dataset", dataset_name),
+                                    registry.distribution("dataset", dataset_name)),
         "sequence_identities": {s: sequence_identity(config.dataset, s) for s in resolved.sequences},
         "lcdbench_version": __version__,
     }

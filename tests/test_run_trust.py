@@ -127,10 +127,10 @@ def test_staleness_on_weights_identity_version_and_missing_arrays(tmp_path: Path
         m.setattr(lcdbench, "__version__", "9.9.9")
         assert "lcdbench_version" in bench.staleness(cell)
     with monkeypatch.context() as m:
-        m.setattr(runconfig, "plugin_code", lambda cls: "edited", raising=False)
+        m.setattr(runconfig, "plugin_code", lambda cls, dist=None: "edited", raising=False)
         import lcdbench.provenance as prov
 
-        m.setattr(prov, "plugin_code", lambda cls: "edited")
+        m.setattr(prov, "plugin_code", lambda cls, dist=None: "edited")
         why = bench.staleness(cell)
         assert {"descriptor_code", "matcher_code", "dataset_code"} <= set(why.split(": ")[1].split(", "))
     assert bench.staleness(cell) is None
@@ -202,7 +202,7 @@ def test_feature_cache_serves_a_warm_run(tmp_path: Path, monkeypatch: pytest.Mon
     assert again.timings["features_from_cache"] is False
     np.testing.assert_array_equal(again.arrays["score"], cold.arrays["score"])
     # another descriptor code is another entry
-    monkeypatch.setattr(provenance, "plugin_code", lambda cls: "edited")
+    monkeypatch.setattr(provenance, "plugin_code", lambda cls, dist=None: "edited")
     assert run(cfg, tmp_path / "d").timings["features_from_cache"] is False
     # and the cache can be turned off
     monkeypatch.setenv("LCDBENCH_FEATURE_CACHE", "0")
