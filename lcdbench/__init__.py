@@ -1,7 +1,28 @@
 """lcdbench: a benchmark harness for LiDAR loop-closure detection.
 
 The core (this package) imports neither torch nor open3d at import time; the modules that need
-them import them inside their functions.
+them import them inside their functions. Where things are, in the order a run uses them:
+
+runconfig.py      what a user asked for (RunConfig), resolved once; run folder names, fingerprints
+pipeline.py       the engine: dataset -> local maps -> features -> distances -> matches -> metrics
+dataset.py        the dataset contract (Sequence, Dataset, RecordingDataset, RecordingSequence)
+descriptor.py     the descriptor contract; matcher.py the matcher contract (streaming capability)
+maps.py           what a descriptor sees (MapSpec, MapBatch); frames.py sequence wrappers, poses
+protocol.py       protocols (viewpoint noise, revisit ground truth) and their families
+metrics.py        recall at 100% precision, ROC AUC, max F1, AP from per-query arrays
+result.py         the run envelope (result.json, arrays.npz); provenance.py code digests
+feature_cache.py  the feature cache; storage.py atomic writes and the cache root; hashing.py digests
+bench.py          the resumable grid; executors.py, executors_dask.py, locks.py where cells run
+score.py          features computed elsewhere, scored by the same engine; study.py matcher studies
+tables.py         the tables `run` prints; reporting/ the markdown report, figures, Table III
+paper_reference.py the paper's own numbers (for comparison only); progress.py progress bars
+registry.py       plugins by entry point; errors.py the one exception root; defaults.py, threads.py
+datasets/         sim, kitti, folder, rosbag readers, pose files and frames, the scan cache
+mapping/          the local mapper, map cutting and the map cache
+matchers/         seqslam, nearest, oracle; streaming and prefiltered matching
+sim/              the embedded LiDAR simulator (imports nothing else of lcdbench)
+simcheck/         the simulator against real KITTI (statistics, source digest, fingerprints)
+cli/              the `lcdbench` commands (click), heavy imports inside each command
 """
 
 __version__ = "0.1.0"

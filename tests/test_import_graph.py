@@ -76,3 +76,19 @@ def test_no_import_cycles() -> None:
 def test_the_check_finds_a_cycle() -> None:
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}) == [["a", "b", "c", "a"]]
     assert cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_the_module_map_names_every_module() -> None:
+    """lcdbench/__init__.py's map of the package matches the tree: every module and subpackage
+    is named there, and nothing that does not exist."""
+    import re
+
+    import lcdbench
+
+    doc = lcdbench.__doc__ or ""
+    named = set(re.findall(r"(?<![\w./])([a-z_]+\.py|[a-z_]+/)", doc))
+    base = REPO / "lcdbench"
+    tree = {p.name for p in base.glob("*.py") if p.name != "__init__.py"}
+    tree |= {p.name + "/" for p in base.iterdir() if (p / "__init__.py").is_file()}
+    assert tree - named == set(), "missing from the module map"
+    assert named - tree == set(), "named in the module map but not in the tree"

@@ -274,3 +274,20 @@ def test_bench_warnings_name_their_cell(tmp_path: Path, caplog: pytest.LogCaptur
         bench.run_grid(cells, InlineExecutor())
     warned = [r.getMessage() for r in caplog.records if "ROC AUC" in r.getMessage()]
     assert warned and all(w.startswith(cells[0].label + ": ") for w in warned)
+
+
+def test_cache_info_and_clear(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("LCDBENCH_CACHE", str(tmp_path))
+    for kind, size in (("maps", 3), ("features", 5), ("scans", 7)):
+        (tmp_path / kind / "x").mkdir(parents=True)
+        (tmp_path / kind / "x" / "e.npz").write_bytes(b"0" * size)
+    res = CliRunner().invoke(cli, ["cache", "info"])
+    assert res.exit_code == 0 and str(tmp_path) in res.output
+    assert [line.split("|")[2].strip() for line in res.output.splitlines() if line.startswith("| features")] == ["1"]
+    res = CliRunner().invoke(cli, ["cache", "clear", "features", "--yes"])
+    assert res.exit_code == 0 and not (tmp_path / "features").exists()
+    assert (tmp_path / "maps" / "x" / "e.npz").exists() and (tmp_path / "scans" / "x" / "e.npz").exists()
+    assert CliRunner().invoke(cli, ["cache", "clear"], input="n\n").exit_code != 0  # asks first
+    assert (tmp_path / "maps").exists()
+    assert CliRunner().invoke(cli, ["cache", "clear", "all", "--yes"]).exit_code == 0
+    assert not (tmp_path / "maps").exists() and not (tmp_path / "scans").exists()

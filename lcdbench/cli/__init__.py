@@ -40,15 +40,16 @@ def cli(debug: bool, verbose: int) -> None:
     Grid:       lcdbench bench --descriptors sad,2d,3d,mix --protocols paper
     Report:     lcdbench report results/ -o report.md
     Plugins:    lcdbench list
+    Caches:     lcdbench cache info | lcdbench cache clear [scans|maps|features|...]
     """
     level = logging.WARNING if verbose == 0 else logging.INFO if verbose == 1 else logging.DEBUG
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
 
 
 def _register() -> None:
-    from . import bench, listing, report, run, score, show, simulate, study, train
+    from . import bench, cache, listing, report, run, score, show, simulate, study, train
 
-    for mod in (listing, run, bench, score, report, train, simulate, show, study):
+    for mod in (listing, run, bench, score, report, train, simulate, show, study, cache):
         cli.add_command(mod.command)
 
 
