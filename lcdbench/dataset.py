@@ -8,7 +8,6 @@ the points that `drop_invalid_points` rejects and count them (`DropCounter`).
 
 from __future__ import annotations
 
-import hashlib
 import logging
 from abc import ABC, abstractmethod
 from collections.abc import Iterable, Iterator
@@ -18,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from .hashing import bytes_digest
 log = logging.getLogger(__name__)
 
 #: Points farther than this from the sensor (metres) are dropped like non-finite ones: no LiDAR
@@ -239,7 +239,4 @@ class RecordingSequence(DropCounter, Sequence):
         """The bytes the identity digests: options, file stats, pose and time files."""
 
     def identity(self) -> str:
-        h = hashlib.sha256()
-        for chunk in self.identity_chunks():
-            h.update(chunk)
-        return f"{self.kind}-{h.hexdigest()[:16]}"
+        return f"{self.kind}-{bytes_digest(*self.identity_chunks())}"

@@ -3,11 +3,11 @@ contract itself (`Sequence`, `Dataset`, ...) lives in `lcdbench.dataset` and is 
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Iterator
 
 import numpy as np
 
+from .hashing import bytes_digest
 from .dataset import (Dataset, DropCounter, Frame, RecordingDataset, RecordingSequence, Sequence,
                       drop_invalid_points)
 
@@ -144,12 +144,11 @@ def iter_points(seq: Sequence, frames: range, threads: int = 1, ahead: int = 4) 
 
 def hash_arrays(*arrays: np.ndarray) -> str:
     """A short, stable hex digest of arrays' bytes, shapes and dtypes."""
-    h = hashlib.sha256()
+    parts = []
     for a in arrays:
         a = np.ascontiguousarray(a)
-        h.update(str((a.shape, a.dtype.str)).encode())
-        h.update(a.tobytes())
-    return h.hexdigest()[:16]
+        parts += [str((a.shape, a.dtype.str)).encode(), a.tobytes()]
+    return bytes_digest(*parts)
 
 
 def pose_xy_yaw(poses: np.ndarray) -> np.ndarray:

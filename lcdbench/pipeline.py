@@ -310,7 +310,7 @@ def run_label(label: str) -> Iterator[None]:
         _RUN_LABEL.reset(token)
 
 
-def _metrics(where: str, protocol: Protocol, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
+def sequence_metrics(where: str, protocol: Protocol, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
     """lcd_metrics, its warnings turned into one log line each, naming the run (in a bench) and
     the sequence and saying when a revisit stretch has no loop at all."""
     import warnings
@@ -405,7 +405,7 @@ def _run_sequence(seq: Sequence, resolved: ResolvedRun, descriptor: Descriptor, 
         compile_s["matching"] = float(warm_up() or 0.0)
     arrays, matching_s = match_sequence(sd, config.protocol, matcher)
     check_window(sd.seq_id, sd.n_frames, matcher)
-    metrics = _metrics(f"sequence {sd.seq_id}", config.protocol, arrays)
+    metrics = sequence_metrics(f"sequence {sd.seq_id}", config.protocol, arrays)
     return _SequenceOutcome(
         arrays, metrics, sd.n_frames, sd.scan_s, sd.sets_in_pass, sd.mapping_s, sd.describe_s, sd.n_described,
         sd.distance_s + matching_s, sd.maps_from_cache, matcher.resolved(), sd.dropped_points, sd.cut_s,
@@ -480,7 +480,7 @@ def finish_run(resolved: ResolvedRun, outcomes: dict[str, dict[str, Any]], field
                else f"within {p.d_thresh_m:g} m")
         raise ConfigError(f"protocol {p.name} leaves no query with a true match ({why}) in sequence(s) "
                           f"{', '.join(outcomes)}: recall, AUC, F1 and AP would be undefined")
-    metrics = _metrics("all sequences", config.protocol, arrays)
+    metrics = sequence_metrics("all sequences", config.protocol, arrays)
     info = Result.make_info(
         descriptor=config.descriptor, protocol=config.protocol.name, matcher=config.matcher, dataset=config.dataset,
         sequences=list(outcomes), n_frames={s: o["n_frames"] for s, o in outcomes.items()}, seed=config.protocol.seed,

@@ -68,7 +68,7 @@ def check_rotations(rotations: Any) -> int:
     import numpy as np
 
     if isinstance(rotations, bool) or not isinstance(rotations, (int, np.integer)) or rotations < 1:
-        raise ConfigError(f"rotations must be an integer >= 1, got {rotations!r}")
+        raise ConfigError(f"--rotations: K must be an integer >= 1, got {rotations!r}")
     return int(rotations)
 
 
@@ -96,7 +96,10 @@ class RunConfig:
         self.frames = parse_frames(self.frames)
         self.rotations = check_rotations(self.rotations)
         self.mapper_conf = dict(self.mapper_conf)
-        map_frame(self.mapper_conf)
+        try:
+            map_frame(self.mapper_conf)
+        except ConfigError as e:
+            raise ConfigError(f"--map-frame: {e}") from None
         if not isinstance(self.protocol, Protocol):
             raise ConfigError(f"protocol must be a Protocol, got {type(self.protocol).__name__}")
 

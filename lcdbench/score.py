@@ -124,7 +124,7 @@ def score(features: str | Path, poses: str | Path, protocol: Protocol, matcher: 
     of each query's k nearest references (`lcdbench.matchers.prefilter`, approximate). `frame`:
     the poses' frame (see load_poses); with `overwrite` False a finished run in the folder is an
     error."""
-    from .pipeline import (SequenceDistances, _metrics, check_measurable, check_out_dir, check_window, finish_run,
+    from .pipeline import (SequenceDistances, sequence_metrics, check_measurable, check_out_dir, check_window, finish_run,
                            match_sequence, query_arrays)
     from .provenance import plugin_code
     from .runconfig import ResolvedRun, RunConfig
@@ -189,7 +189,7 @@ def score(features: str | Path, poses: str | Path, protocol: Protocol, matcher: 
     else:
         arrays, matching_s = match_sequence(sd, protocol, m, executor)
     check_window(seq_id, n, m)
-    metrics = _metrics(f"sequence {seq_id}", protocol, arrays)
+    metrics = sequence_metrics(f"sequence {seq_id}", protocol, arrays)
 
     from . import __version__
 

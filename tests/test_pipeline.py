@@ -58,7 +58,8 @@ def test_metrics_recomputable_from_arrays(t0_result: Result) -> None:
     assert again["recall_at_100p"] == t0_result.metrics["recall_at_100p"]
 
 
-def test_cli_run_and_warm_cache(tmp_path: Path) -> None:
+def test_cli_run_and_warm_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("LCDBENCH_CACHE", str(tmp_path / "cache"))  # both sets built by the first run
     args = ["run", "-d", "sad", "-p", "T5_R1", "-s", "00", "-n", "40", "-m", "nearest"]
     res = CliRunner().invoke(cli, [*args, "-o", str(tmp_path / "a")])
     assert res.exit_code == 0, res.output

@@ -11,12 +11,12 @@ Only `file_hash` is torch-free; everything else imports torch lazily.
 
 from __future__ import annotations
 
-import hashlib
 import io
 from pathlib import Path
 from typing import Any
 
 from lcdbench.errors import WeightsError
+from lcdbench.hashing import bytes_digest
 
 #: Folder of the bundled weights (installed as package data).
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
@@ -45,7 +45,7 @@ def file_hash(path: str | Path) -> str:
         ) from None
     except OSError as e:
         raise WeightsError(f"{path}: cannot read weights file: {e}") from e
-    return hashlib.sha256(data).hexdigest()[:16]
+    return bytes_digest(data)
 
 
 def _build(part: str, width: float = 1.0):

@@ -100,22 +100,19 @@ def _summary_table(cells: list, outcome: object) -> str:
 
 
 def _int_list(text: str, option: str) -> list[int]:
-    """Comma-separated integers >= 1, e.g. `1,48`."""
+    """Comma-separated integers, e.g. `1,48` (each checked where the run configuration is made)."""
     try:
         values = [int(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise LcdError(f"{option}: expected comma-separated integers, got {text!r}") from None
-    if not values or min(values) < 1:
-        raise LcdError(f"{option}: every value must be an integer >= 1, got {text!r}")
+    if not values:
+        raise LcdError(f"{option}: expected comma-separated integers, got {text!r}")
     return list(dict.fromkeys(values))
 
 
 def _frame_list(text: str) -> list[str]:
-    """Comma-separated map frames."""
-    from ..mapping.build import MAP_FRAMES
-
+    """Comma-separated map frames (each checked where the run configuration is made)."""
     values = [v.strip() for v in text.split(",") if v.strip()]
-    bad = [v for v in values if v not in MAP_FRAMES]
-    if bad or not values:
-        raise LcdError(f"--map-frame: expected some of {', '.join(MAP_FRAMES)}, got {text!r}")
+    if not values:
+        raise LcdError(f"--map-frame: expected some of heading, world, got {text!r}")
     return list(dict.fromkeys(values))

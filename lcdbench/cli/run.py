@@ -24,7 +24,7 @@ from ._common import dataset_option, frames_option, parse_settings
               help="Descriptor parameter (repeatable), e.g. --set weights=untrained (mix, 2d, 3d) or --set input=points "
                    "(scancontext); values parse as JSON.")
 @click.option("--matcher-set", "msets", multiple=True, metavar="KEY=VALUE", help="Matcher parameter (repeatable), e.g. --matcher-set ds=20.")
-@click.option("--rotations", "-k", type=click.IntRange(min=1), default=defaults.ROTATIONS, show_default=True,
+@click.option("--rotations", "-k", type=int, default=defaults.ROTATIONS, show_default=True,
               help="Test-time rotation search: query maps at K headings (+ 2 pi k / K), distance = the minimum over "
                    "them; skipped for rotation-invariant descriptors (scancontext, m2dp).")
 @click.option("--map-frame", type=click.Choice(["heading", "world"]), default=defaults.MAP_FRAME, show_default=True,

@@ -20,7 +20,6 @@ frames) take about 3.7 GB.
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import logging
@@ -32,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from ..frames import hash_arrays
+from ..hashing import digest
 from ..storage import atomic_write_bytes, cache_dir
 
 log = logging.getLogger(__name__)
@@ -69,7 +69,7 @@ def sequence_meta(scenario: Any, sensor: Any) -> dict[str, Any]:
 
 def entry_path(seq_meta: dict[str, Any], frame: int) -> Path:
     """Where frame `frame` of the sequence with meta `seq_meta` is stored."""
-    key = hashlib.sha256(json.dumps(seq_meta, sort_keys=True).encode()).hexdigest()[:32]
+    key = digest(seq_meta, 32)
     return scans_dir() / key / f"{frame:06d}.npz"
 
 

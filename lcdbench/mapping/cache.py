@@ -12,7 +12,6 @@ empty): their points come from the cells of the base set, turned to their headin
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 from dataclasses import dataclass
@@ -22,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from ..frames import hash_arrays
+from ..hashing import digest
 from ..maps import MapBatch, MapSpec
 from ..storage import atomic_savez, cache_dir
 from .extract import to_view_frame, view_base
@@ -66,7 +66,7 @@ def entry_meta(sequence_identity: str, conf: dict[str, Any], spec: MapSpec, view
 
 def entry_key(meta: dict[str, Any]) -> str:
     """The cache key (hex) of an entry's meta."""
-    return hashlib.sha256(json.dumps(meta, sort_keys=True).encode()).hexdigest()[:32]
+    return digest(meta, 32)
 
 
 @dataclass

@@ -16,6 +16,7 @@ Also per scan: the share of points in the reflectance bins REFL_BINS.
 
 from __future__ import annotations
 
+from ..hashing import bytes_digest
 from pathlib import Path
 
 import numpy as np
@@ -50,12 +51,7 @@ class FrameList(Sequence):
         return self._scans[i]
 
     def identity(self) -> str:
-        import hashlib
-
-        h = hashlib.sha256(self._poses.tobytes())
-        for s in self._scans:
-            h.update(s.tobytes())
-        return "frames-" + h.hexdigest()[:16]
+        return "frames-" + bytes_digest(self._poses.tobytes(), *(s.tobytes() for s in self._scans))
 
 
 def top_view_of(frames: Sequence) -> np.ndarray:
