@@ -22,6 +22,7 @@ mapping/          the local mapper, map cutting and the map cache
 matchers/         seqslam, nearest, oracle; streaming and prefiltered matching
 sim/              the embedded LiDAR simulator (imports nothing else of lcdbench)
 simcheck/         the simulator against real KITTI (statistics, source digest, fingerprints)
+truth/            loop ground truth: distance and overlap rules, per-sequence counts, pairs CSV
 cli/              the `lcdbench` commands (click), heavy imports inside each command
 """
 

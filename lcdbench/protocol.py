@@ -4,7 +4,16 @@ Protocols are TOML files (the installed `lcdbench/protocols/` folder, folders na
 `LCDBENCH_PROTOCOL_PATH`, or a path given directly); any name `T{t}_R{r}` parses to a
 viewpoint protocol, `revisit_d{d}` to a revisit protocol with that distance threshold and
 `revisit_T{t}_R{r}` (or `revisit_d{d}_T{t}_R{r}`) to a revisit protocol whose queries are seen
-from perturbed viewpoints.
+from perturbed viewpoints, and `revisit_ov{o}` (`revisit_ov{o}_T{t}_R{r}`) to a revisit protocol
+whose loops are the pairs whose scans overlap by at least o (OverlapNet's rule).
+
+Ground truth (revisit mode; lcdbench.truth computes it): a reference is a candidate when it lies
+more than `exclusion_frames` frames before the query (and, when set, more than `exclusion_s`
+seconds and `exclusion_m` metres travelled); under `truth = "distance"` a candidate within
+`d_thresh_m` (<=) on the ground plane (`distance_dims = 2`) or in 3D (3) is a loop; under
+`truth = "overlap"` a candidate within `overlap_radius_m` whose scans overlap by at least
+`overlap_threshold` (range tolerance `overlap_tolerance_m`) is. The rules beyond the ground plane
+and frames need the sequence itself: `Protocol.ground_truth(seq)`.
 
 Protocol families (`ProtocolFamily`) are named lists of protocols runnable as one name in
 `lcdbench bench --protocols`: `paper` (the six of the paper's tables) and the TOML files in the
@@ -35,9 +44,14 @@ PAPER_PROTOCOLS = ("T1_R1", "T5_R1", "T10_R1", "T1_R1.5", "T5_R1.5", "T10_R1.5")
 _NUM = r"(\d+(?:\.\d+)?)"
 # fullmatch only: `$` alone would also accept a trailing newline.
 _VIEWPOINT_NAME = re.compile(rf"T{_NUM}_R{_NUM}")
-_REVISIT_NAME = re.compile(rf"revisit(?:_d{_NUM})?(?:_T{_NUM}_R{_NUM})?")
+_REVISIT_NAME = re.compile(rf"revisit(?:_d{_NUM})?(?:_ov{_NUM})?(?:_T{_NUM}_R{_NUM})?")
 _MODES = ("viewpoint", "revisit")
 _NOISES = ("uniform", "gaussian")
+_TRUTHS = ("distance", "overlap")
+#: Ground-truth fields and their defaults (the rule every protocol had before them): a field at
+#: its default is left out of to_dict(), so runs of older protocols keep their fingerprints.
+TRUTH_DEFAULTS = {"truth": "distance", "distance_dims": 2, "exclusion_s": 0.0, "exclusion_m": 0.0,
+                  "overlap_threshold": 0.3, "overlap_tolerance_m": 1.0, "overlap_radius_m": 25.0}
 
 
 def format_number(x: float) -> str:
@@ -58,7 +72,8 @@ class Protocol:
     perturbed viewpoints (dx, dy ~ U(-t, t), dtheta ~ U(-r, r) per frame for `uniform`; for
     `gaussian` the same amplitudes are standard deviations). revisit mode: queries are matched
     to earlier frames outside `exclusion_frames`. A match is correct when the matched reference
-    lies within `d_thresh_m` of the query's true position on the ground plane.
+    lies within `d_thresh_m` of the query's true position on the ground plane (in 3D with
+    `distance_dims` 3), or under `truth` overlap when it is a loop pair (module doc).
     """
 
     name: str
@@ -71,6 +86,13 @@ class Protocol:
     exclusion_frames: int = 50
     test_sequences: tuple[str, ...] = ("00", "09", "10")
     description: str = ""
+    truth: str = "distance"
+    distance_dims: int = 2
+    exclusion_s: float = 0.0
+    exclusion_m: float = 0.0
+    overlap_threshold: float = 0.3
+    overlap_tolerance_m: float = 1.0
+    overlap_radius_m: float = 25.0
 
     def __post_init__(self) -> None:
         where = f"protocol {self.name!r}"
@@ -94,6 +116,24 @@ class Protocol:
             raise ConfigError(f"{where}: test_sequences must be a non-empty list of strings")
         if not isinstance(self.description, str):
             raise ConfigError(f"{where}: description must be a string")
+        self._check_truth(where)
+
+    def _check_truth(self, where: str) -> None:
+        if self.truth not in _TRUTHS:
+            raise ConfigError(f"{where}: truth must be one of {_TRUTHS}, got {self.truth!r}")
+        if self.distance_dims not in (2, 3) or isinstance(self.distance_dims, bool):
+            raise ConfigError(f"{where}: distance_dims must be 2 (ground plane) or 3, got {self.distance_dims!r}")
+        for key in ("exclusion_s", "exclusion_m", "overlap_threshold", "overlap_tolerance_m", "overlap_radius_m"):
+            v = getattr(self, key)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v) or v < 0:
+                raise ConfigError(f"{where}: {key} must be a finite number >= 0, got {v!r}")
+        if not 0 < self.overlap_threshold <= 1:
+            raise ConfigError(f"{where}: overlap_threshold must be in (0, 1], got {self.overlap_threshold!r}")
+        if self.overlap_tolerance_m <= 0 or self.overlap_radius_m <= 0:
+            raise ConfigError(f"{where}: overlap_tolerance_m and overlap_radius_m must be > 0")
+        changed = sorted(k for k, v in TRUTH_DEFAULTS.items() if getattr(self, k) != v)
+        if changed and self.mode != "revisit":
+            raise ConfigError(f"{where}: ground-truth option(s) {changed} apply to revisit protocols only")
 
     def __str__(self) -> str:
         return self.name
@@ -117,6 +157,9 @@ class Protocol:
         """Plain-data form, as written in a run's config."""
         d = dataclasses.asdict(self)
         d["test_sequences"] = list(self.test_sequences)
+        for k, v in TRUTH_DEFAULTS.items():
+            if d[k] == v:
+                del d[k]
         return d
 
     # -- viewpoints -------------------------------------------------------------------------
@@ -139,35 +182,84 @@ class Protocol:
         return out
 
     # -- ground truth -----------------------------------------------------------------------
+    @property
+    def truth_rule(self):  # -> lcdbench.truth.ground_truth.TruthRule
+        """The ground-truth rule of this revisit protocol (lcdbench.truth)."""
+        from .truth.ground_truth import TruthRule
+        from .truth.rules import Exclusion
+
+        overlap = self.truth == "overlap"
+        return TruthRule(self.truth, self.overlap_radius_m if overlap else self.d_thresh_m, self.distance_dims,
+                         Exclusion(self.exclusion_frames, self.exclusion_s, self.exclusion_m),
+                         self.overlap_threshold, self.overlap_tolerance_m)
+
+    @property
+    def needs_sequence(self) -> bool:
+        """Whether the ground truth needs more than ground-plane positions and frame indices (3D
+        distance, a seconds or metres exclusion, the overlap rule): then only
+        ground_truth(seq) gives it, and candidates / true_matches / is_correct refuse."""
+        return self.mode == "revisit" and any(getattr(self, k) != TRUTH_DEFAULTS[k] for k in
+                                              ("truth", "distance_dims", "exclusion_s", "exclusion_m"))
+
+    def _ground_plane_only(self, what: str) -> None:
+        if self.needs_sequence:
+            raise ConfigError(f"protocol {self.name}: {what} from ground-plane positions alone cannot honour its "
+                              f"ground truth ({self.truth_rule.describe()}); it needs the sequence: "
+                              "Protocol.ground_truth(seq)")
+
+    def ground_truth(self, seq):  # -> lcdbench.truth.ground_truth.GroundTruth
+        """The GroundTruth of a sequence (its poses, times, and under the overlap rule its scans,
+        whose overlaps are cached) in revisit mode; ConfigError in viewpoint mode."""
+        from .truth.overlap import beam_model_of, cached_pair_overlaps
+
+        model = beam_model_of(seq)
+        return self.ground_truth_of(seq.poses, seq.times,
+                                    lambda pairs: cached_pair_overlaps(seq, pairs, model, self.overlap_tolerance_m))
+
+    def ground_truth_of(self, poses: np.ndarray, times: np.ndarray | None = None, overlaps=None):
+        """The GroundTruth of a trajectory (poses (n, 4, 4) z-up sensor-to-world, times (n,)
+        seconds); `overlaps(pairs)` gives candidate pairs' overlaps under the overlap rule."""
+        from .truth.ground_truth import build
+
+        if self.mode != "revisit":
+            raise ConfigError(f"protocol {self.name}: viewpoint protocols have no loop ground truth (every frame "
+                              "is its own match)")
+        rule = self.truth_rule
+        if rule.needs_times and times is None:
+            raise ConfigError(f"protocol {self.name}: its {self.exclusion_s:g} s exclusion needs frame times, and "
+                              "these poses carry none (a KITTI poses file: give a TUM file or a dataset)")
+        if rule.needs_scans and overlaps is None:
+            raise ConfigError(f"protocol {self.name}: the overlap rule needs the scans: give a dataset, not poses alone")
+        return build(rule, poses, times, overlaps)
+
     def candidates(self, n: int) -> np.ndarray | None:
         """Candidate mask (n, n) of references per query: None (all) in viewpoint mode;
         in revisit mode only earlier frames outside the exclusion window."""
         if self.mode == "viewpoint":
             return None
-        q = np.arange(n)[:, None]
-        r = np.arange(n)[None, :]
-        return r < q - self.exclusion_frames
+        if self.exclusion_s or self.exclusion_m:
+            self._ground_plane_only("candidates")
+        from .truth.rules import Exclusion, candidate_mask
+
+        return candidate_mask(n, Exclusion(self.exclusion_frames))
 
     def true_matches(self, xy: np.ndarray) -> np.ndarray:
         """has_true_match (n,) bool: whether some candidate reference lies within d_thresh_m
         of each query's true ground-plane position `xy` (n, 2)."""
-        from scipy.spatial import cKDTree
-
         xy = np.asarray(xy, dtype=np.float64)[:, :2]
         n = xy.shape[0]
         if self.mode == "viewpoint":
             return np.ones(n, dtype=bool)
-        pairs = cKDTree(xy).query_pairs(self.d_thresh_m, output_type="ndarray")
-        out = np.zeros(n, dtype=bool)
-        if len(pairs):
-            lo, hi = pairs.min(1), pairs.max(1)
-            ok = lo < hi - self.exclusion_frames
-            out[hi[ok]] = True
-        return out
+        self._ground_plane_only("true matches")
+        poses = np.tile(np.eye(4), (n, 1, 1))
+        poses[:, :2, 3] = xy
+        return self.ground_truth_of(poses).has_true_match
 
     def is_correct(self, xy: np.ndarray, pred_ref: np.ndarray) -> np.ndarray:
         """correct (n,) bool: whether each query's predicted reference (-1: none) lies within
         d_thresh_m of its true position."""
+        if self.truth == "overlap" or self.distance_dims != 2:
+            self._ground_plane_only("correct matches")
         xy = np.asarray(xy, dtype=np.float64)[:, :2]
         pred_ref = np.asarray(pred_ref)
         ok = pred_ref >= 0
@@ -193,7 +285,8 @@ def _from_mapping(data: dict, name: str, source: str) -> Protocol:
         if not isinstance(seqs, list):
             raise ConfigError(f"{source}: test_sequences must be a list of strings")
         data["test_sequences"] = tuple(seqs)
-    for key in ("translation_m", "heading_rad", "d_thresh_m"):
+    for key in ("translation_m", "heading_rad", "d_thresh_m", "exclusion_s", "exclusion_m", "overlap_threshold",
+                "overlap_tolerance_m", "overlap_radius_m"):
         if isinstance(data.get(key), int) and not isinstance(data.get(key), bool):
             data[key] = float(data[key])
     try:
@@ -210,6 +303,10 @@ def _from_mapping(data: dict, name: str, source: str) -> Protocol:
             f"{source}: values (mode {proto.mode}, translation_m {proto.translation_m}, "
             f"heading_rad {proto.heading_rad}) contradict the name {name!r}"
         )
+    if parsed is not None and parsed.truth == "overlap" and (proto.truth, proto.overlap_threshold) != (
+            parsed.truth, parsed.overlap_threshold):
+        raise ConfigError(f"{source}: values (truth {proto.truth}, overlap_threshold {proto.overlap_threshold}) "
+                          f"contradict the name {name!r}")
     return proto
 
 
@@ -228,21 +325,24 @@ def load_protocol_file(path: str | Path) -> Protocol:
 
 
 def parse_protocol_name(name: str) -> Protocol | None:
-    """The protocol a `T{t}_R{r}`, `revisit_d{d}`, `revisit_T{t}_R{r}` or
-    `revisit_d{d}_T{t}_R{r}` name stands for, or None."""
+    """The protocol a `T{t}_R{r}`, `revisit_d{d}`, `revisit_ov{o}`, `revisit_T{t}_R{r}` or
+    `revisit_d{d}[_ov{o}]_T{t}_R{r}` name stands for, or None."""
     m = _VIEWPOINT_NAME.fullmatch(name)
     if m:
         t, r = float(m.group(1)), float(m.group(2))
         return Protocol(name=f"T{_fmt(t)}_R{_fmt(r)}", translation_m=t, heading_rad=r)
     m = _REVISIT_NAME.fullmatch(name)
-    if m and (m.group(1) is not None or m.group(2) is not None):
+    if m and any(g is not None for g in m.groups()):
         fields: dict = {"mode": "revisit"}
         canonical = "revisit"
         if m.group(1) is not None:
             fields["d_thresh_m"] = float(m.group(1))
             canonical += f"_d{_fmt(fields['d_thresh_m'])}"
         if m.group(2) is not None:
-            fields["translation_m"], fields["heading_rad"] = float(m.group(2)), float(m.group(3))
+            fields["truth"], fields["overlap_threshold"] = "overlap", float(m.group(2))
+            canonical += f"_ov{_fmt(fields['overlap_threshold'])}"
+        if m.group(3) is not None:
+            fields["translation_m"], fields["heading_rad"] = float(m.group(3)), float(m.group(4))
             canonical += f"_T{_fmt(fields['translation_m'])}_R{_fmt(fields['heading_rad'])}"
         return Protocol(name=canonical, **fields)
     return None
@@ -283,7 +383,7 @@ def load_protocol(name: str, extra: tuple[str | Path, ...] = ()) -> Protocol:
     known = sorted(files)
     raise ConfigError(
         f"unknown protocol {name!r}{closest(name, known)}; known: {', '.join(known)} "
-        "(or any T{t}_R{r} / revisit_d{d} / revisit_T{t}_R{r} name, or a .toml path)"
+        "(or any T{t}_R{r} / revisit_d{d} / revisit_ov{o} / revisit_T{t}_R{r} name, or a .toml path)"
     )
 
 
