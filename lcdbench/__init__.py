@@ -9,15 +9,18 @@ dataset.py        the dataset contract (Sequence, Dataset, RecordingDataset, Rec
 descriptor.py     the descriptor contract; matcher.py the matcher contract (streaming capability)
 maps.py           what a descriptor sees (MapSpec, MapBatch); frames.py sequence wrappers, poses
 protocol.py       protocols (viewpoint noise, revisit ground truth) and their families
-metrics.py        recall at 100% precision, ROC AUC, max F1, AP from per-query arrays
+metrics.py        R@100P, max F1, AP, EP (paper and strict), Recall@N, ROC AUC from per-query arrays
 result.py         the run envelope (result.json, arrays.npz); provenance.py code digests
 feature_cache.py  the feature cache; storage.py atomic writes and the cache root; hashing.py digests
 bench.py          the resumable grid; executors.py, executors_dask.py, locks.py where cells run
 score.py          features computed elsewhere, scored by the same engine; study.py matcher studies
+score_matches.py  a whole system's matches computed elsewhere (score --matches), same protocols and metrics
 tables.py         the tables `run` prints; reporting/ the markdown report, figures, Table III
 paper_reference.py the paper's own numbers (for comparison only); progress.py progress bars
 registry.py       plugins by entry point; errors.py the one exception root; defaults.py, threads.py
 datasets/         sim, kitti, folder, rosbag readers, pose files and frames, the scan cache
+                  the field's datasets (mulran, nclt, kitti360, kitti_raw, boreas, newer_college,
+                  helipr) on kiss-icp's readers (kissicp)
 mapping/          the local mapper, map cutting and the map cache
 matchers/         seqslam, nearest, oracle; streaming and prefiltered matching
 sim/              the embedded LiDAR simulator (imports nothing else of lcdbench)

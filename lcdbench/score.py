@@ -81,10 +81,11 @@ def load_features(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
     return ref, query
 
 
-def load_poses(path: str | Path, calib: str | Path | None = None, frame: str = "auto") -> np.ndarray:
-    """Sensor-to-world LiDAR poses (n, 4, 4) of a KITTI or TUM file. KITTI camera poses become
-    LiDAR poses with the Tr of `calib` or of a `calib.txt` beside the poses; KITTI poses that
-    move like a camera's with no calibration are a DataError (`frame` "lidar" takes them as given,
+def load_trajectory(path: str | Path, calib: str | Path | None = None, frame: str = "auto") -> Any:
+    """The poses file as a `datasets.poses.Trajectory` (times None for KITTI files) with its
+    poses turned into sensor-to-world LiDAR poses: KITTI camera poses become LiDAR poses with
+    the Tr of `calib` or of a `calib.txt` beside the poses; KITTI poses that move like a
+    camera's with no calibration are a DataError (`frame` "lidar" takes them as given,
     "camera" demands a calibration). TUM files are taken as given."""
     from .datasets.pose_frames import to_lidar_frame
     from .datasets.poses import read_trajectory
@@ -95,7 +96,12 @@ def load_poses(path: str | Path, calib: str | Path | None = None, frame: str = "
     to_lidar_frame(traj, None if calib is None else Path(calib), frame,
                    hint="pass --calib FILE (a KITTI calib.txt with Tr), put calib.txt beside the poses file, or "
                         "--pose-frame lidar if they are LiDAR poses")
-    return traj.poses
+    return traj
+
+
+def load_poses(path: str | Path, calib: str | Path | None = None, frame: str = "auto") -> np.ndarray:
+    """Sensor-to-world LiDAR poses (n, 4, 4) of a KITTI or TUM file (see load_trajectory)."""
+    return load_trajectory(path, calib, frame).poses
 
 
 def _distance_plugin(name: str) -> Descriptor:

@@ -12,8 +12,17 @@ from ._common import parse_settings
 
 
 @click.command("score")
-@click.option("--features", "-f", required=True, type=click.Path(dir_okay=False),
+@click.option("--features", "-f", default=None, type=click.Path(dir_okay=False),
               help="Features: .npy (n, d), or .npz with arrays 'ref' and 'query' (noisy viewpoint protocols).")
+@click.option("--matches", default=None, type=click.Path(dir_okay=False),
+              help="Instead of --features: a whole system's matches, CSV (header query,ref,score or "
+                   "query_time,ref_time,score) or .npz with those arrays; every query with a candidate listed once.")
+@click.option("--times", default=None, type=click.Path(dir_okay=False),
+              help="With --matches by timestamp and KITTI poses: the frames' times.txt (default: times.txt beside the poses).")
+@click.option("--time-tol", "time_tol", type=float, default=None, metavar="SECONDS",
+              help="With --matches by timestamp: farthest a time may lie from its frame's (default: 1/4 of the median frame interval).")
+@click.option("--lower-is-better", "lower_is_better", is_flag=True,
+              help="With --matches: the score column is a distance (lower = more confident).")
 @click.option("--poses", "-P", required=True, type=click.Path(dir_okay=False),
               help="Poses of the n frames: KITTI (12 values a line) or TUM (t x y z qx qy qz qw), sensor-to-world, z up.")
 @click.option("--protocol", "-p", default=defaults.SCORE_PROTOCOL, show_default=True,
@@ -48,11 +57,13 @@ from ._common import parse_settings
 @click.option("--jobs", "-j", type=int, default=2, show_default=True, help="Worker processes of the LocalCluster of --executor dask.")
 @click.option("--out", "-o", type=click.Path(file_okay=False), default=None,
               help=f"Run folder (default: {defaults.RESULTS_DIR}/file-<poses>/external-<name>__<protocol>__<matcher>__...).")
-def command(features: str, poses: str, protocol: str, matcher: str, msets: tuple[str, ...], calib: str | None,
+def command(features: str | None, matches: str | None, times: str | None, time_tol: float | None,
+            lower_is_better: bool, poses: str, protocol: str, matcher: str, msets: tuple[str, ...], calib: str | None,
             pose_frame: str, overwrite: bool, name: str | None, sequence: str | None, distance: str, seed: int | None, simulated: bool,
             streaming: str, prefilter: int | None, band: int | None, executor: str | None, scheduler: str | None,
             jobs: int, out: str | None) -> None:
-    """Score FEATURES computed anywhere against POSES under a protocol and matcher.
+    """Score FEATURES computed anywhere against POSES under a protocol and matcher, or with
+    --matches a whole system's MATCHES (per query a reference and a score) under a protocol.
 
     Writes result.json and arrays.npz as `lcdbench run` does (descriptor external:<name>), so
     `lcdbench report` shows the run beside ordinary ones, and prints the table. Long sequences
@@ -67,6 +78,16 @@ def command(features: str, poses: str, protocol: str, matcher: str, msets: tuple
     if seed is not None:
         proto = proto.with_seed(seed)
     from ._common import invocation
+
+    if (features is None) == (matches is None):
+        raise LcdError("give exactly one of --features FILE and --matches FILE")
+    if matches is not None:
+        _score_matches(matches, poses, proto, times, time_tol, lower_is_better, calib, pose_frame, overwrite, name,
+                       sequence, simulated, out, matcher=matcher, msets=msets, distance=distance, streaming=streaming,
+                       prefilter=prefilter, executor=executor, scheduler=scheduler)
+        return
+    if times is not None or time_tol is not None or lower_is_better:
+        raise LcdError("--times, --time-tol and --lower-is-better go with --matches")
 
     executor = executor or ("dask" if scheduler else "local")
     if scheduler and executor != "dask":
@@ -85,5 +106,28 @@ def command(features: str, poses: str, protocol: str, matcher: str, msets: tuple
             result = run(executor=ex)
     else:
         result = run()
+    click.echo(run_summary(result))
+    click.echo(f"\nsaved {result.info['run_dir']}")
+
+
+def _score_matches(matches: str, poses: str, proto, times: str | None, time_tol: float | None, lower_is_better: bool,
+                   calib: str | None, pose_frame: str, overwrite: bool, name: str | None, sequence: str | None,
+                   simulated: bool, out: str | None, **feature_options) -> None:
+    """`score --matches`: refuses the options that only features take (a matcher, a distance,
+    streaming), then scores and prints the table."""
+    from ..score_matches import score_matches
+    from ..tables import run_summary
+    from ._common import invocation
+
+    given = {"matcher": feature_options["matcher"] != defaults.MATCHER, "matcher-set": bool(feature_options["msets"]),
+             "distance": feature_options["distance"] != defaults.SCORE_DISTANCE,
+             "streaming": feature_options["streaming"] != "auto", "prefilter": feature_options["prefilter"] is not None,
+             "executor": feature_options["executor"] is not None, "scheduler": feature_options["scheduler"] is not None}
+    bad = [f"--{k}" for k, v in given.items() if v]
+    if bad:
+        raise LcdError(f"--matches scores a system's own matches: {', '.join(bad)} apply to --features only")
+    result = score_matches(matches, poses, proto, out_dir=out, calib=calib, times=times, time_tol=time_tol,
+                           lower_is_better=lower_is_better, name=name, sequence=sequence, simulated=simulated,
+                           command=invocation(), frame=pose_frame, overwrite=overwrite)
     click.echo(run_summary(result))
     click.echo(f"\nsaved {result.info['run_dir']}")
