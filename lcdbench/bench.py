@@ -296,6 +296,8 @@ def summary_rows(cells: list[Cell], outcome: BenchOutcome) -> list[list[Any]]:
     (pooled over the cell's sequences) and the run folder."""
     import math
 
+    from .metrics import metric_value
+
     rows = []
     ran = set(outcome.ran_folders)
     for c in cells:
@@ -305,7 +307,7 @@ def summary_rows(cells: list[Cell], outcome: BenchOutcome) -> list[list[Any]]:
         if status != "failed":
             try:
                 m = Result.load(folder, arrays=False).metrics
-                ap, f1 = m.get("average_precision"), m.get("max_f1")
+                ap, f1 = metric_value(m, "average_precision"), metric_value(m, "max_f1")
                 strict = (m.get("recall_at_100p") or {}).get("strict")
             except DataError:
                 status = "missing"

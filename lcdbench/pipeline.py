@@ -311,24 +311,26 @@ def run_label(label: str) -> Iterator[None]:
 
 
 def sequence_metrics(where: str, protocol: Protocol, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
-    """lcd_metrics, its warnings turned into one log line each, naming the run (in a bench) and
-    the sequence and saying when a revisit stretch has no loop at all."""
+    """metrics.from_arrays, its warnings turned into one log line each, naming the run (in a
+    bench) and the sequence and saying when a revisit stretch has no loop at all. A matcher
+    that ranks no references is said once per run, by finish_run."""
     import warnings
 
-    from .metrics import lcd_metrics
+    from .metrics import NoRankingWarning, from_arrays
 
     if _RUN_LABEL.get():
         where = f"{_RUN_LABEL.get()}: {where}"
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        m = lcd_metrics(arrays["score"], arrays["correct"], arrays["has_true_match"], arrays["pred_ref"] >= 0)
+        m = from_arrays(arrays)
     if protocol.mode == "revisit" and not np.asarray(arrays["has_true_match"]).any():
-        log.warning("%s: no frame revisits an earlier one (within %g m, outside %d frames): recall, AUC, F1 and AP "
-                    "are undefined (NaN)", where, protocol.d_thresh_m, protocol.exclusion_frames)
+        log.warning("%s: no frame revisits an earlier one (within %g m, outside %d frames): recall, AUC, F1, AP, EP "
+                    "and Recall@N are undefined (NaN)", where, protocol.d_thresh_m, protocol.exclusion_frames)
     else:
         for w in caught:
-            log.warning("%s: %s", where, w.message)
+            if not issubclass(w.category, NoRankingWarning):
+                log.warning("%s: %s", where, w.message)
     return m
 
 
@@ -348,21 +350,59 @@ def match_sequence(sd: SequenceDistances, protocol: Protocol, matcher: Any,
 
 
 def query_arrays(sd: SequenceDistances, protocol: Protocol, matches: Any) -> dict[str, np.ndarray]:
-    """The per-query arrays (arrays.npz) of one sequence from its matches."""
+    """The per-query arrays (arrays.npz) of one sequence from its matches; with the matcher's
+    ranked references (`matches.top_refs`) also `top_refs` and `top_correct` (n, TOP_K), best
+    first, -1 / False padded."""
     n = sd.n_frames
+    correct = protocol.is_correct(sd.xy_yaw, matches.pred_ref)
     arrays = {
         "sequence": np.array([sd.seq_id] * n),
         "query_index": np.arange(n, dtype=np.int64),
         "pred_ref": matches.pred_ref,
         "score": matches.score,
-        "correct": protocol.is_correct(sd.xy_yaw, matches.pred_ref),
+        "correct": correct,
         "has_true_match": protocol.true_matches(sd.xy_yaw),
+        "has_candidate": _has_candidate(sd, protocol),
         "query_viewpoint": sd.query_viewpoint,
         "true_xy_yaw": sd.xy_yaw,
     }
+    top = getattr(matches, "top_refs", None)
+    if top is not None:
+        top = _padded_top_refs(sd.seq_id, top, matches.pred_ref)
+        arrays["top_refs"] = top
+        arrays["top_correct"] = np.stack([protocol.is_correct(sd.xy_yaw, top[:, k]) for k in range(top.shape[1])],
+                                         axis=1)
     if sd.rotation_argmin is not None:
         arrays["rotation_argmin"] = _matched_rotation(sd, matches.pred_ref)
     return arrays
+
+
+def _has_candidate(sd: SequenceDistances, protocol: Protocol) -> np.ndarray:
+    """Per query, whether any reference is a candidate (the candidate mask's rows; without one,
+    the protocol's revisit exclusion: query q has the candidates r < q - exclusion)."""
+    if sd.allowed is not None:
+        return np.asarray(sd.allowed, dtype=bool).any(axis=1)
+    exclusion = protocol.exclusion
+    n = sd.n_frames
+    return np.ones(n, bool) if exclusion is None else np.arange(n) > exclusion
+
+
+def _padded_top_refs(seq_id: str, top: Any, pred_ref: np.ndarray) -> np.ndarray:
+    """A matcher's `top_refs` (n, K <= TOP_K) widened to TOP_K columns with -1, checked."""
+    from .errors import PluginError
+    from .metrics import TOP_K
+
+    top = np.asarray(top)
+    n = len(pred_ref)
+    if top.ndim != 2 or top.shape[0] != n or not 1 <= top.shape[1] <= TOP_K or not np.issubdtype(top.dtype, np.integer):
+        raise PluginError(f"sequence {seq_id}: the matcher's top_refs has shape {top.shape} ({top.dtype}), expected "
+                          f"({n}, K) integers with 1 <= K <= {TOP_K}")
+    differ = int((top[:, 0] != pred_ref).sum())
+    if differ:
+        raise PluginError(f"sequence {seq_id}: the matcher's top_refs[:, 0] differs from pred_ref in {differ} queries")
+    out = np.full((n, TOP_K), -1, np.int64)
+    out[:, : top.shape[1]] = top
+    return out
 
 
 def _matched_rotation(sd: SequenceDistances, pred_ref: np.ndarray) -> np.ndarray:
@@ -481,6 +521,9 @@ def finish_run(resolved: ResolvedRun, outcomes: dict[str, dict[str, Any]], field
         raise ConfigError(f"protocol {p.name} leaves no query with a true match ({why}) in sequence(s) "
                           f"{', '.join(outcomes)}: recall, AUC, F1 and AP would be undefined")
     metrics = sequence_metrics("all sequences", config.protocol, arrays)
+    if "top_correct" not in arrays:
+        label = f"{_RUN_LABEL.get()}: " if _RUN_LABEL.get() else ""
+        log.warning("%smatcher %r ranks no references (Matches.top_refs): Recall@N is NaN", label, config.matcher)
     info = Result.make_info(
         descriptor=config.descriptor, protocol=config.protocol.name, matcher=config.matcher, dataset=config.dataset,
         sequences=list(outcomes), n_frames={s: o["n_frames"] for s, o in outcomes.items()}, seed=config.protocol.seed,

@@ -17,12 +17,21 @@ from . import __version__
 from .errors import DataError
 from .storage import atomic_savez, atomic_write_json
 
-SCHEMA_VERSION = 1
+#: 2: metrics gain recall_at_n, extended_precision, and max_f1 / average_precision become
+#: {"paper", "strict"} (schema 1: paper floats; `metrics.metric_value` reads both); arrays.npz
+#: gains has_candidate and, from a ranking matcher, top_refs / top_correct.
+SCHEMA_VERSION = 2
+#: The schema versions `Result.load` reads.
+READABLE_SCHEMAS = (1, 2)
 RESULT_FILE = "result.json"
 ARRAYS_FILE = "arrays.npz"
 #: The per-query arrays every run saves (besides query_viewpoint and true_xy_yaw; with a rotation
 #: search, K > 1, also rotation_argmin: the heading index k of the query's maps that matched).
-ARRAY_KEYS = ("sequence", "query_index", "pred_ref", "score", "correct", "has_true_match")
+#: Schema 1 runs lack has_candidate (they took it as pred_ref >= 0).
+ARRAY_KEYS = ("sequence", "query_index", "pred_ref", "score", "correct", "has_true_match", "has_candidate")
+#: Saved when the matcher ranks references (Matches.top_refs): (n_query, metrics.TOP_K), best first,
+#: top_refs -1 and top_correct False where a query had fewer candidates; top_correct[:, 0] == correct.
+RANKED_KEYS = ("top_refs", "top_correct")
 
 
 def machine_info() -> dict[str, Any]:
@@ -119,7 +128,9 @@ class Result:
 
     @classmethod
     def load(cls, folder: str | Path, arrays: bool = True) -> "Result":
-        """Read a saved run folder; a missing or broken file raises DataError naming it."""
+        """Read a saved run folder of any READABLE_SCHEMAS version, as stored (a schema 1 run
+        keeps its schema_version and metric shapes); a missing or broken file raises DataError
+        naming it."""
         folder = Path(folder)
         path = folder / RESULT_FILE
         try:
@@ -128,8 +139,9 @@ class Result:
             raise DataError(f"{path}: no result.json (not a finished run folder)") from None
         except (json.JSONDecodeError, UnicodeDecodeError) as e:
             raise DataError(f"{path}: corrupt result file: {e}") from None
-        if data.get("schema_version") != SCHEMA_VERSION:
-            raise DataError(f"{path}: schema_version {data.get('schema_version')!r}, expected {SCHEMA_VERSION}")
+        if data.get("schema_version") not in READABLE_SCHEMAS:
+            raise DataError(f"{path}: schema_version {data.get('schema_version')!r}, expected one of "
+                            f"{', '.join(map(str, READABLE_SCHEMAS))}")
         metrics = data.pop("metrics", {})
         per_seq = data.pop("per_sequence", {})
         timings = data.pop("timings", {})

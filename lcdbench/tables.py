@@ -30,29 +30,40 @@ def _ms(t: dict[str, Any], key: str, stage: str, fmt: str = ".2f") -> str:
     return num(t.get(key), fmt)
 
 
-#: What the recall columns of `run_summary` mean (printed under the table).
+#: What the metric columns of `run_summary` mean (printed under the table; lcdbench.metrics
+#: derives each).
 RECALL_NOTE = ("R@100P: recall at 100% precision. paper: of the queries whose best match is correct, the share "
-               "accepted before the first wrong one (Yin et al.'s convention; ROC AUC, max F1 and AP use it too). "
-               "strict: the same accepted matches over every query with a true match.")
+               "accepted before the first wrong one (Yin et al.'s convention; max F1 paper, AP and ROC AUC use it "
+               "too). strict: the same accepted matches over every query with a true match, so a loop not closed "
+               "correctly is a miss (the KITTI loop-closure convention of OverlapNet / LoGG3D-Net, which max F1 "
+               "strict uses). EP: extended precision (Ferrarini et al. 2020), the mean of the precision of the "
+               "most confident match and the strict R@100P. R@1: Recall@1, the share of the queries with a true "
+               "match whose best-ranked reference lies within d_thresh, at no threshold (n/a: the matcher ranks "
+               "no references).")
 
 
 def run_summary(result: Result, tablefmt: str = "github") -> str:
     """The table `lcdbench run` prints: one row pooled, one per sequence, with the matcher, the
     number of queries and the match radius; the timing table below, stages whose input came
-    from a cache shown as `cached`."""
+    from a cache shown as `cached`. Results of either schema (metrics.metric_value)."""
     from tabulate import tabulate
 
+    from .metrics import metric_value
+
     headers = ["descriptor", "protocol", "matcher", "dataset", "sequence", "queries", "d_thresh m", "R@100P paper",
-               "R@100P strict", "ROC AUC", "max F1", "AP"]
+               "R@100P strict", "max F1 strict", "EP strict", "R@1", "max F1 paper", "AP", "ROC AUC"]
     rows = []
     info = result.info
     d_thresh = info.get("d_thresh_m", (info.get("config") or {}).get("protocol", {}).get("d_thresh_m"))
     blocks = [("all", result.metrics)] + list(result.per_sequence.items())
     for seq, m in blocks:
-        r = m.get("recall_at_100p", {})
+        r1 = (m.get("recall_at_n") or {}).get("1")
         rows.append([info["descriptor"], info["protocol"], info.get("matcher", "?"), dataset_label(info), seq,
-                     m.get("n_queries", "?"), num(d_thresh, "g"), pct(r.get("paper")), pct(r.get("strict")),
-                     num(m.get("roc_auc")), num(m.get("max_f1")), num(m.get("average_precision"))])
+                     m.get("n_queries", "?"), num(d_thresh, "g"), pct(metric_value(m, "recall_at_100p", "paper")),
+                     pct(metric_value(m, "recall_at_100p", "strict")), num(metric_value(m, "max_f1", "strict")),
+                     num(metric_value(m, "extended_precision", "strict")), pct(None if r1 is None else float(r1)),
+                     num(metric_value(m, "max_f1")), num(metric_value(m, "average_precision")),
+                     num(metric_value(m, "roc_auc"))])
     t = result.timings
     timing = tabulate(
         [[_ms(t, "scan_ms_per_frame", "scan"), _ms(t, "mapping_ms_per_frame", "mapping"),

@@ -77,8 +77,8 @@ def test_agrees_with_brute_force(q) -> None:
     bf = brute_force(score, correct, has_true)
     assert m["recall_at_100p"]["paper"] == pytest.approx(bf["paper"])
     assert m["recall_at_100p"]["strict"] == pytest.approx(bf["strict"])
-    assert m["max_f1"] == pytest.approx(bf["max_f1"])
-    assert m["average_precision"] == pytest.approx(bf["ap"])
+    assert m["max_f1"]["paper"] == pytest.approx(bf["max_f1"])
+    assert m["average_precision"]["paper"] == pytest.approx(bf["ap"])
     if correct.all():
         assert math.isnan(m["roc_auc"])
     else:
@@ -116,7 +116,7 @@ def test_perfect_scores_give_paper_recall_one(raw, flags) -> None:
         m = lcd_metrics(s, correct, np.ones(n, bool))
     assert m["recall_at_100p"]["paper"] == 1.0
     assert m["recall_at_100p"]["strict"] == pytest.approx(correct.sum() / n)
-    assert m["average_precision"] == pytest.approx(1.0) and m["max_f1"] == pytest.approx(1.0)
+    assert m["average_precision"]["paper"] == pytest.approx(1.0) and m["max_f1"]["paper"] == pytest.approx(1.0)
     if not correct.all():
         assert m["roc_auc"] == pytest.approx(1.0)  # sklearn's trapezoid sums to 1 - 1e-16 for some splits
 
@@ -130,8 +130,8 @@ def test_worked_example() -> None:
     assert m["recall_at_100p"] == {"paper": pytest.approx(2 / 3), "strict": pytest.approx(2 / 6)}
     assert (m["n_queries"], m["n_correct"], m["n_true"]) == (6, 3, 6)
     # Max F1 at threshold 0.6: P = 3/4, R = 1.
-    assert m["max_f1"] == pytest.approx(2 * 0.75 / 1.75)
-    assert m["average_precision"] == pytest.approx((1 + 1 + 0.75) / 3)
+    assert m["max_f1"]["paper"] == pytest.approx(2 * 0.75 / 1.75)
+    assert m["average_precision"]["paper"] == pytest.approx((1 + 1 + 0.75) / 3)
     # AUC: correct scores 0.9, 0.8, 0.6 vs wrong 0.7, 0.5, -inf: 8 of 9 pairs ordered.
     assert m["roc_auc"] == pytest.approx(8 / 9)
     p, r, t = pr_curve(score, correct, has_true)
@@ -164,13 +164,13 @@ def test_edge_cases_warn_and_never_raise() -> None:
     with pytest.warns(UserWarning, match="no correct match"):
         m = lcd_metrics([0.5, 0.2], [False, False], [True, False])
     assert math.isnan(m["recall_at_100p"]["paper"]) and m["recall_at_100p"]["strict"] == 0.0
-    assert math.isnan(m["average_precision"]) and math.isnan(m["max_f1"])
+    assert math.isnan(m["average_precision"]["paper"]) and math.isnan(m["max_f1"]["paper"])
     with pytest.warns(UserWarning, match="no correct match"):
         m = lcd_metrics([0.5], [False], [False])
     assert math.isnan(m["recall_at_100p"]["strict"])
     with pytest.warns(UserWarning, match="every match is correct"):
         m = lcd_metrics([0.5, 0.2, 0.2], [True, True, True], [True, True, True])
-    assert m["recall_at_100p"]["paper"] == 1.0 and math.isnan(m["roc_auc"]) and m["average_precision"] == 1.0
+    assert m["recall_at_100p"]["paper"] == 1.0 and math.isnan(m["roc_auc"]) and m["average_precision"]["paper"] == 1.0
     with pytest.warns(UserWarning, match="NaN scores"):
         m = lcd_metrics([np.nan, 0.3, 0.1], [False, True, False], [True, True, True])
     assert m["recall_at_100p"]["paper"] == 1.0 and m["roc_auc"] == 1.0
@@ -180,7 +180,7 @@ def test_edge_cases_warn_and_never_raise() -> None:
     # All scores -inf: one threshold accepting everyone.
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        m = lcd_metrics([-np.inf, -np.inf], [True, False], [True, True])
+        m = lcd_metrics([-np.inf, -np.inf], [True, False], [True, True], top_correct=[[True], [False]])
     assert m["recall_at_100p"]["paper"] == 0.0 and m["roc_auc"] == 0.5
     # +inf outranks every finite score.
     m = lcd_metrics([np.inf, 5.0, 4.0], [True, False, True], [True, True, True])
@@ -228,8 +228,8 @@ def test_queries_without_candidates_are_left_out_and_counted() -> None:
     with_all = lcd_metrics(score, correct, has_true)
     m = lcd_metrics(score, correct, has_true, cand)
     ref = lcd_metrics(score[:4], correct[:4], has_true[:4])
-    for key in ("roc_auc", "average_precision", "max_f1"):
-        assert m[key] == pytest.approx(ref[key])
+    for key in ("roc_auc", "average_precision", "max_f1", "extended_precision", "recall_at_100p"):
+        assert str(m[key]) == str(ref[key])
     assert m["n_queries"] == 4 and m["n_no_candidate"] == 2 and m["n_true"] == 3
     # the two candidate-less queries looked like two perfectly rejected negatives before
     from sklearn.metrics import roc_auc_score
