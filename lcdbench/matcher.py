@@ -1,4 +1,5 @@
-"""Matcher plugins: a distance matrix in, one reference and a confidence score per query out.
+"""Matcher plugins: a distance matrix in, one reference and a confidence score per query out,
+and optionally the query's best references ranked (`Matches.top_refs`, for Recall@N).
 
 A matcher may also stream (`Matcher.stream_plan`): match blocks of query rows handed to it with
 the context its plan asks for, so that the (n_query, n_ref) matrix never exists
@@ -41,13 +42,60 @@ def check_geometry(geometry: MatchGeometry | None, n_query: int, n_ref: int) -> 
                        f"distances {(n_query, n_ref)}")
 
 
+#: References ranked per query in `Matches.top_refs` (at most; fewer when there are fewer).
+TOP_K = 25
+
+
 @dataclass
 class Matches:
     """Per query: the predicted reference index (-1 when no candidate) and a score
-    (higher = more confident)."""
+    (higher = more confident). Optionally `top_refs` (n_query, min(TOP_K, n_ref)) int64: the
+    query's best references, best first by the matcher's own ranking, -1 padded where it has
+    fewer candidates; `top_refs[:, 0] == pred_ref`. None: the matcher does not rank."""
 
     pred_ref: np.ndarray
     score: np.ndarray
+    top_refs: np.ndarray | None = None
+
+
+def unmatched(n_query: int, n_ref: int) -> Matches:
+    """The matches of queries without any candidate: pred_ref -1, score -inf, top_refs all -1."""
+    return Matches(np.full(n_query, -1, np.int64), np.full(n_query, -np.inf),
+                   np.full((n_query, top_k(n_ref)), -1, np.int64))
+
+
+def top_k(n_ref: int) -> int:
+    """The width of `Matches.top_refs` for `n_ref` references."""
+    return min(TOP_K, max(0, int(n_ref)))
+
+
+def ranked_refs(cost: np.ndarray, k: int) -> np.ndarray:
+    """Per row of `cost` (n, m), the columns of its k lowest finite values, lowest first, ties
+    to the lowest column; -1 padded where a row has fewer finite values. (n, k) int64."""
+    cost = np.asarray(cost)
+    n, m = cost.shape
+    out = np.full((n, k), -1, np.int64)
+    if n == 0 or m == 0 or k == 0:
+        return out
+    finite = np.isfinite(cost)
+    sel = finite
+    if k < m:
+        kth = np.partition(np.where(finite, cost, np.inf), k - 1, axis=1)[:, k - 1]
+        sel = finite & (cost <= kth[:, None])
+    rows, cols = np.nonzero(sel)
+    order = np.lexsort((cols, cost[rows, cols], rows))
+    rows, cols = rows[order], cols[order]
+    rank = np.arange(len(rows)) - np.searchsorted(rows, np.arange(n))[rows]
+    keep = rank < k
+    out[rows[keep], rank[keep]] = cols[keep]
+    return out
+
+
+def pad_top(top: np.ndarray | None, k: int) -> np.ndarray | None:
+    """`top` (n, j <= k) widened to k columns with -1 (a ranking over fewer references)."""
+    if top is None or top.shape[1] >= k:
+        return top
+    return np.concatenate([top, np.full((len(top), k - top.shape[1]), -1, top.dtype)], axis=1)
 
 
 @dataclass(frozen=True, eq=False)
@@ -143,16 +191,31 @@ class Matcher(ABC):
         nq = dist.shape[0]
         check_geometry(geometry, nq, dist.shape[1])
         if dist.size == 0:
-            return Matches(np.full(nq, -1, dtype=np.int64), np.full(nq, -np.inf))
+            return unmatched(nq, dist.shape[1])
         if np.isnan(dist).any():
             raise LcdError(f"{self.name}: the distance matrix contains NaN")
         self._prepare(geometry)
-        return self._checked(self._match(dist, allowed), nq)
+        return self._checked(self._match(dist, allowed), nq, dist.shape[1])
 
-    def _checked(self, m: Matches, n_query: int) -> Matches:
+    def _checked(self, m: Matches, n_query: int, n_ref: int) -> Matches:
         if m.pred_ref.shape != (n_query,) or m.score.shape != (n_query,):
             raise LcdError(f"matcher {self.name!r} returned wrong shapes")
-        return Matches(m.pred_ref.astype(np.int64), m.score.astype(np.float64))
+        pred = m.pred_ref.astype(np.int64)
+        top = m.top_refs
+        if top is not None:
+            top = np.asarray(top)
+            k = top_k(n_ref)
+            if top.shape != (n_query, k) or not np.issubdtype(top.dtype, np.integer):
+                raise LcdError(f"matcher {self.name!r} returned top_refs of shape {top.shape} and dtype "
+                               f"{top.dtype}; expected ({n_query}, {k}) integers")
+            top = top.astype(np.int64)
+            if ((top < -1) | (top >= n_ref)).any():
+                raise LcdError(f"matcher {self.name!r} returned top_refs outside -1 .. {n_ref - 1}")
+            if k and not np.array_equal(top[:, 0], pred):
+                bad = int(np.flatnonzero(top[:, 0] != pred)[0])
+                raise LcdError(f"matcher {self.name!r}: top_refs[{bad}, 0] = {top[bad, 0]} is not its "
+                               f"pred_ref {pred[bad]}")
+        return Matches(pred, m.score.astype(np.float64), top)
 
     # -- streaming -------------------------------------------------------------------------------
     def can_stream(self) -> bool:
@@ -176,10 +239,10 @@ class Matcher(ABC):
         called for many blocks at once from several threads (or processes)."""
         return self._match_block(block)
 
-    def finish_stream(self, parts: list[Any], n_query: int) -> Matches:
-        """The validated matches of all queries from the `match_block` parts of consecutive
-        blocks that cover them, in query order."""
-        return self._checked(self._finish(parts), n_query)
+    def finish_stream(self, parts: list[Any], n_query: int, n_ref: int) -> Matches:
+        """The validated matches of all queries of an (n_query, n_ref) problem from the
+        `match_block` parts of consecutive blocks that cover them, in query order."""
+        return self._checked(self._finish(parts), n_query, n_ref)
 
     def _stream_plan(self, n_query: int, n_ref: int) -> StreamPlan | None:
         """Override to stream: what the match of one query reads (after `_prepare`). With the
@@ -192,8 +255,11 @@ class Matcher(ABC):
         own queries."""
         m = self._match(block.dist, block.allowed)
         own = slice(block.q0 - block.r0, block.q1 - block.r0)
-        return Matches(np.asarray(m.pred_ref)[own], np.asarray(m.score)[own])
+        top = None if m.top_refs is None else pad_top(np.asarray(m.top_refs)[own], top_k(block.n_ref))
+        return Matches(np.asarray(m.pred_ref)[own], np.asarray(m.score)[own], top)
 
     def _finish(self, parts: list[Any]) -> Matches:
-        """Default: the blocks' `Matches` one after the other."""
-        return Matches(np.concatenate([p.pred_ref for p in parts]), np.concatenate([p.score for p in parts]))
+        """Default: the blocks' `Matches` one after the other (top_refs when every block has them)."""
+        tops = [p.top_refs for p in parts]
+        top = None if any(t is None for t in tops) else np.concatenate(tops)
+        return Matches(np.concatenate([p.pred_ref for p in parts]), np.concatenate([p.score for p in parts]), top)

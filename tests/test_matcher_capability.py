@@ -12,7 +12,7 @@ import pytest
 from lcdbench import defaults
 from lcdbench.errors import ConfigError
 from lcdbench.executors import InlineExecutor
-from lcdbench.matcher import MatchGeometry, Matcher, Matches, StreamPlan
+from lcdbench.matcher import MatchGeometry, Matcher, Matches, StreamPlan, ranked_refs, top_k
 from lcdbench.matchers.oracle import Oracle
 from lcdbench.matchers.seqslam import SeqSLAM
 from lcdbench.matchers.streaming import FeatureRows, MatrixRows, stream_match, streams
@@ -23,7 +23,7 @@ from lcdbench.score import ExternalFeatures
 class WindowSum(Matcher):
     """A small sequence matcher: the cost of reference r for query q is the sum of the candidate
     distances d[k, r] of query frames k = q - before .. q + after (inside the sequence); the
-    match is the candidate of least cost, score -cost."""
+    match is the candidate of least cost, score -cost; its references ranked by cost."""
 
     name = "window-sum"
     default_conf: dict[str, Any] = {"before": 2, "after": 3}
@@ -46,7 +46,7 @@ class WindowSum(Matcher):
         pred = np.argmin(cost, axis=1)
         val = cost[np.arange(nq), pred]
         good = np.isfinite(val)
-        return Matches(np.where(good, pred, -1), np.where(good, -val, -np.inf))
+        return Matches(np.where(good, pred, -1), np.where(good, -val, -np.inf), ranked_refs(cost, top_k(d.shape[1])))
 
 
 class FullOnly(Matcher):
@@ -65,6 +65,8 @@ def _revisit(n: int, exclusion: int) -> np.ndarray:
 def _same(a: Matches, b: Matches) -> None:
     np.testing.assert_array_equal(a.pred_ref, b.pred_ref)
     np.testing.assert_array_equal(a.score, b.score)
+    # blocks that read fewer than 25 columns (early revisit queries) are padded to the full width
+    np.testing.assert_array_equal(a.top_refs, b.top_refs)
 
 
 @pytest.mark.parametrize("conf", [{}, {"before": 0, "after": 0}, {"before": 40, "after": 0}, {"before": 1, "after": 37}])

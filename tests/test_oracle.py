@@ -63,7 +63,9 @@ def test_oracle_reaches_the_analytic_ceiling(protocol: str, heading: float, expe
         metrics = lcd_metrics(m.score, correct, np.ones(n, bool))
     assert metrics["recall_at_100p"]["strict"] == pytest.approx(correct.mean())
     if not correct.all():
-        assert metrics["roc_auc"] == 1.0 and metrics["average_precision"] == pytest.approx(1.0)
+        ap = metrics["average_precision"]
+        ap = ap["paper"] if isinstance(ap, dict) else ap  # the paper's convention (rejections cost nothing)
+        assert metrics["roc_auc"] == 1.0 and ap == pytest.approx(1.0)
 
 
 def test_oracle_on_a_revisit_finds_every_loop() -> None:

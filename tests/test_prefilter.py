@@ -53,7 +53,8 @@ def _route(n: int, rng: np.random.Generator) -> tuple[np.ndarray, MatchGeometry]
     return f.astype(np.float32), MatchGeometry(xy, xy, 3.0)
 
 
-@pytest.mark.parametrize("conf", [{}, {"ds": 6, "rwindow": 4, "score": "ratio"}, {"ds": 5, "score": "cost", "causal": True}])
+@pytest.mark.parametrize("conf", [{}, {"ds": 6, "rwindow": 4, "score": "ratio"}, {"ds": 5, "score": "cost", "causal": True},
+                                  {"reverse": True}])
 def test_every_reference_a_candidate_gives_the_exact_matches(conf) -> None:
     """k = n and a band over the whole sequence: every anchor is scored, so the matches are the
     full path's (scores to rounding: the pads' row means are summed in another order)."""
@@ -66,6 +67,7 @@ def test_every_reference_a_candidate_gives_the_exact_matches(conf) -> None:
     got = prefilter_match(SeqSLAM(conf), ExternalFeatures(), f, f, exclusion, geo, k=120, band=120)
     np.testing.assert_array_equal(got.pred_ref, want.pred_ref)
     np.testing.assert_allclose(got.score, want.score, rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(got.top_refs, want.top_refs)
 
 
 def test_small_k_finds_the_revisits() -> None:
@@ -113,6 +115,7 @@ def test_cli_score_with_prefilter(tmp_path) -> None:
     assert exact.exit_code == 0, exact.output
     a = json.loads((tmp_path / "exact" / "result.json").read_text())["metrics"]
     b = json.loads((tmp_path / "pf" / "result.json").read_text())["metrics"]
-    assert abs(a["max_f1"] - b["max_f1"]) < 0.05
+    f1 = [m["max_f1"]["paper"] if isinstance(m["max_f1"], dict) else m["max_f1"] for m in (a, b)]
+    assert abs(f1[0] - f1[1]) < 0.05
     bad = CliRunner().invoke(cli, args + ["--prefilter", "10", "--streaming", "off"])
     assert bad.exit_code == 2 and len(bad.output.strip().splitlines()) == 1, bad.output

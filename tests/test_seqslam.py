@@ -34,7 +34,10 @@ def naive_enhance(D: np.ndarray, R: int, allowed: np.ndarray | None) -> np.ndarr
     return E
 
 
-def naive_seqslam(D, allowed=None, ds=10, vmin=0.8, vmax=1.2, vskip=0.1, R=10, rwindow=10, causal=False):
+def naive_seqslam(D, allowed=None, ds=10, vmin=0.8, vmax=1.2, vskip=0.1, R=10, rwindow=10, causal=False,
+                  reverse=False, costs=None):
+    """(pred, score); `reverse`: velocities -vmax .. -vmin too; `costs` (a dict) receives per
+    matched query the costs its match was picked from (anchors, or its own row)."""
     nq, nr = D.shape
     E = naive_enhance(D, R, allowed)
     gmin = E[np.isfinite(E)].min()
@@ -42,6 +45,8 @@ def naive_seqslam(D, allowed=None, ds=10, vmin=0.8, vmax=1.2, vskip=0.1, R=10, r
     present = np.ones(nq, bool) if allowed is None else allowed.any(1)
     vs = [vmin + vskip * i for i in range(int(np.floor((vmax - vmin) / vskip + 1e-9)) + 1)]
     offs = [[int(np.floor(k * v + 1e-9)) for k in range(ds + 1)] for v in vs]
+    if reverse:  # velocity -v visits s - floor(k v): each forward trajectory mirrored
+        offs += [[-o for o in off] for off in offs]
     c = ds if causal else ds // 2
     half = rwindow // 2
     pred = np.full(nq, -1)
@@ -69,8 +74,11 @@ def naive_seqslam(D, allowed=None, ds=10, vmin=0.8, vmax=1.2, vskip=0.1, R=10, r
                 cost[a] = min(cost[a], tot)
         b, bv, s = pick(cost)
         if not np.isfinite(bv):
-            b, bv, s = pick(E[q])
+            cost = E[q]
+            b, bv, s = pick(cost)
         pred[q], score[q] = b, s
+        if costs is not None:
+            costs[q] = cost
     return pred, score
 
 
@@ -245,7 +253,7 @@ def test_registered_and_defaults() -> None:
     assert isinstance(m, OpenSeqSLAM)
     assert m.conf == {
         "ds": 10, "vmin": 0.8, "vmax": 1.2, "vskip": 0.1, "contrast_window": 10, "rwindow": 10, "causal": False,
-        "score": "ratio",
+        "score": "ratio", "reverse": False,
     }
     # OpenSeqSLAM's five velocities 0.8 .. 1.2 give five distinct trajectories.
     assert len(m.rel) == 5
@@ -430,3 +438,62 @@ def test_threads_do_not_change_the_result(monkeypatch: pytest.MonkeyPatch, conf:
             got = OpenSeqSLAM(conf).match(D, allowed)
             np.testing.assert_array_equal(got.pred_ref, want.pred_ref)
             np.testing.assert_array_equal(got.score, want.score)
+
+
+# -- reverse trajectories (revisits in the opposite direction) ------------------------------
+@pytest.mark.parametrize("conf", [{"reverse": True}, {"reverse": True, "causal": True},
+                                  {"reverse": True, "ds": 5, "vmin": 0.5, "vmax": 1.5, "vskip": 0.5, "contrast_window": 0}])
+def test_reverse_agrees_with_naive_reference(conf: dict) -> None:
+    rng = np.random.default_rng(21)
+    D = rng.random((40, 44)).astype(np.float32)
+    allowed = np.arange(44)[None, :] < np.arange(40)[:, None] - 4
+    keys = {"contrast_window": "R"}
+    for mask in (None, allowed):
+        got = OpenSeqSLAM(conf).match(D, mask)
+        pred, score = naive_seqslam(D, mask, **{keys.get(k, k): v for k, v in conf.items()})
+        np.testing.assert_array_equal(got.pred_ref, pred)
+        np.testing.assert_allclose(got.score, score, atol=2e-5)
+
+
+def _reverse_revisit(n_out: int = 80, n_back: int = 40, seed: int = 9) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Distances of a route driven out for n_out frames, then back in the opposite direction
+    over frames 49 .. 10 (query n_out + i is at reference 49 - i): a planted reverse trajectory
+    of low distances in noise, with a revisit mask that leaves it a candidate."""
+    rng = np.random.default_rng(seed)
+    n = n_out + n_back
+    D = 1.0 + rng.random((n, n))
+    for q in range(n):
+        D[q, max(0, q - 3) : q + 4] = 0.3 + 0.2 * rng.random()  # itself and its neighbours
+    truth = np.full(n, -1)
+    for i in range(n_back):
+        truth[n_out + i] = 49 - i
+        D[n_out + i, 49 - i] = 0.2 + 0.1 * rng.random()
+    allowed = np.arange(n)[None, :] < np.arange(n)[:, None] - 20
+    return D.astype(np.float32), allowed, truth
+
+
+def test_reverse_finds_a_planted_reverse_revisit_that_forward_misses() -> None:
+    D, allowed, truth = _reverse_revisit()
+    conf = {"ds": 10, "contrast_window": 0, "rwindow": 4}
+    back = OpenSeqSLAM({**conf, "reverse": True}).match(D, allowed)
+    fwd = OpenSeqSLAM(conf).match(D, allowed)
+    pred, score = naive_seqslam(D, allowed, ds=10, R=0, rwindow=4, reverse=True)
+    np.testing.assert_array_equal(back.pred_ref, pred)
+    np.testing.assert_allclose(back.score, score, atol=2e-5)
+    inner = np.arange(80 + 5, 120 - 5)  # windows entirely inside the reverse pass
+    assert (back.pred_ref[inner] == truth[inner]).all()
+    assert (fwd.pred_ref[inner] == truth[inner]).mean() < 0.5
+    # the reverse pass is the most confident part of the sequence
+    assert back.score[inner].min() > np.median(back.score[30:75])
+
+
+def test_reverse_trajectories_mirror_the_forward_ones() -> None:
+    fwd, both = (SeqSLAM({"ds": 8, "rwindow": 4, "score": "ratio", "reverse": r}) for r in (False, True))
+    fwd.match(np.ones((20, 20), np.float32))
+    both.match(np.ones((20, 20), np.float32))
+    rows = {tuple(r) for r in both.rel}
+    assert rows == {tuple(r) for r in fwd.rel} | {tuple(-r) for r in fwd.rel}
+    assert both.pad_left == both.pad_right == fwd.pad_right
+    with pytest.raises(ConfigError, match="reverse"):
+        SeqSLAM({"reverse": "yes"})
+    assert registry.create("matcher", "openseqslam").conf["reverse"] is False

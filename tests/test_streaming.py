@@ -29,6 +29,8 @@ MATCHERS = [
     lambda: SeqSLAM({"ds": 0, "contrast_window": 3, "score": "ratio"}),
     lambda: Nearest(),
     lambda: Nearest({"score": "ratio", "rwindow": 4}),
+    lambda: SeqSLAM({"reverse": True}),  # trajectories backwards too
+    lambda: SeqSLAM({"ds": 9, "reverse": True, "causal": True, "contrast_window": 6, "score": "ratio"}),
 ]
 
 
@@ -54,6 +56,10 @@ def _same(a, b) -> None:
     np.testing.assert_array_equal(a.pred_ref, b.pred_ref)
     np.testing.assert_array_equal(a.score, b.score)
     assert a.pred_ref.dtype == b.pred_ref.dtype == np.int64 and a.score.dtype == b.score.dtype == np.float64
+    # every built-in ranks its references: the streamed ranking is the full path's
+    assert a.top_refs is not None and b.top_refs is not None
+    np.testing.assert_array_equal(a.top_refs, b.top_refs)
+    assert b.top_refs.dtype == np.int64
 
 
 @pytest.mark.parametrize("n", [1, 5, 37, 163])

@@ -9,8 +9,8 @@ Scores (higher = more confident), chosen by `score`:
   score, without the sequence); 0 when there is no such reference or second is 0. Needs
   non-negative distances.
 
-Ties go to the lowest reference index. A query with no allowed reference gets pred_ref -1,
-score -inf.
+Ties go to the lowest reference index. `top_refs` ranks a query's allowed references by
+distance (the same ties). A query with no allowed reference gets pred_ref -1, score -inf.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError, LcdError
-from ..matcher import Matcher, Matches, StreamPlan
+from ..matcher import Matcher, Matches, StreamPlan, ranked_refs, top_k
 
 _SCORES = ("distance", "ratio")
 
@@ -66,9 +66,10 @@ class Nearest(Matcher):
         best_val = d[rows, best]
         ok = present & np.isfinite(best_val)
         pred[ok] = best[ok]
+        top = ranked_refs(d, top_k(nr))
         if self.conf["score"] == "distance":
             score[ok] = -best_val[ok]
-            return Matches(pred, score)
+            return Matches(pred, score, top)
         if (dist < 0).any():
             raise LcdError("nearest: score 'ratio' needs non-negative distances")
         half = self.conf["rwindow"] // 2
@@ -79,4 +80,4 @@ class Nearest(Matcher):
         ratio = np.zeros(nq)
         ratio[good] = 1.0 - best_val[good] / second[good]
         score[ok] = np.clip(ratio[ok], 0.0, 1.0)
-        return Matches(pred, score)
+        return Matches(pred, score, top)

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError, LcdError
-from ..matcher import MatchGeometry, Matcher, Matches
+from ..matcher import MatchGeometry, Matcher, Matches, ranked_refs, top_k
 
 #: Queries per block of the query x reference distance computation.
 _BLOCK = 256
@@ -42,18 +42,20 @@ def oracle_matches(query_xy: np.ndarray, ref_xy: np.ndarray, allowed: np.ndarray
     reference positions `ref_xy` (n_ref, 2); ties go to the lowest index. Score: minus the
     distance from the pick to the query's true position `true_xy` (n_query, 2) when given (a
     perfect confidence), else minus the distance from the viewpoint (m). A query with no allowed
-    reference gets pred_ref -1 and score -inf."""
+    reference gets pred_ref -1 and score -inf. `top_refs`: the allowed references by distance
+    from the viewpoint, nearest first (the same ties)."""
     q = np.asarray(query_xy, dtype=np.float64)[:, :2]
     r = np.asarray(ref_xy, dtype=np.float64)[:, :2]
     nq = len(q)
     pred = np.full(nq, -1, dtype=np.int64)
     score = np.full(nq, -np.inf)
+    top = np.full((nq, top_k(len(r))), -1, np.int64)
     if allowed is not None and np.shape(allowed) != (nq, len(r)):
         raise LcdError(f"oracle: candidate mask shape {np.shape(allowed)} != ({nq}, {len(r)})")
     if true_xy is not None and np.shape(true_xy)[0] != nq:
         raise LcdError(f"oracle: {np.shape(true_xy)[0]} true positions for {nq} queries")
     if len(r) == 0:
-        return Matches(pred, score)
+        return Matches(pred, score, top)
     for lo in range(0, nq, _BLOCK):
         hi = min(nq, lo + _BLOCK)
         d = np.sqrt(((q[lo:hi, None, :] - r[None, :, :]) ** 2).sum(-1))
@@ -64,11 +66,12 @@ def oracle_matches(query_xy: np.ndarray, ref_xy: np.ndarray, allowed: np.ndarray
         ok = np.isfinite(val)
         pred[lo:hi][ok] = best[ok]
         score[lo:hi][ok] = -val[ok]
+        top[lo:hi] = ranked_refs(d, top.shape[1])
     if true_xy is not None:
         t = np.asarray(true_xy, dtype=np.float64)[:, :2]
         ok = pred >= 0
         score[ok] = -np.linalg.norm(r[pred[ok]] - t[ok], axis=1)
-    return Matches(pred, score)
+    return Matches(pred, score, top)
 
 
 _SCORES = ("error", "distance")

@@ -12,7 +12,7 @@ each query's top-k references by feature distance. Approximate, unlike the strea
    are computed for the columns the block's trajectories reach, nothing else. The best anchor,
    its cost and the second best (outside Rwindow) among the anchors evaluated give the score
    by the matcher's own step 3 (`Matcher.finish_stream` on `TrajectoryPart`s, SeqSLAM's
-   `_scores`).
+   `_scores`); `top_refs` ranks the anchors evaluated by their cost.
 
 It works for any matcher whose stream plan is a `TrajectoryPlan` (`seqslam`, `openseqslam`):
 the windows, trajectory offsets and exclusion come from the plan, nothing else of the matcher.
@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError, LcdError
-from ..matcher import MatchGeometry, Matcher, Matches
+from ..matcher import MatchGeometry, Matcher, Matches, top_k, unmatched
 from ..threads import kernel_threads, one_blas_thread
 from .trajectory import TrajectoryPart, TrajectoryPlan
 
@@ -135,9 +135,10 @@ class _Scorer:
         c, ds = self.plan.centre, self.plan.ds
         n = q1 - q0
         best, best_val, second = np.zeros(n, np.int64), np.full(n, np.inf), np.full(n, np.inf)
+        top = np.full((n, top_k(self.nr)), -1, np.int64)
         anchors = [self.anchors(q) for q in range(q0, q1)]
         if not any(len(a) for a in anchors):
-            return TrajectoryPart(self.present[q0:q1], best, best_val, second, np.inf)
+            return TrajectoryPart(self.present[q0:q1], best, best_val, second, np.inf, top=top)
         cols = np.unique(np.concatenate([a for a in anchors if len(a)])[:, None]
                          + np.arange(self.lo_reach, self.hi_reach + 1)[None, :])
         cols = cols[(cols >= 0) & (cols < self.nr)]
@@ -176,6 +177,9 @@ class _Scorer:
             if not np.isfinite(cost[j]):
                 continue
             best[i], best_val[i] = a[j], cost[j]
+            ranked = a[np.argsort(cost, kind="stable")[: top.shape[1]]]  # anchors ascend: ties to the lowest
+            ranked = ranked[np.isfinite(np.sort(cost)[: top.shape[1]])]
+            top[i, : len(ranked)] = ranked
             if spatial:
                 xy = spatial["ref_xy"]
                 far = np.square(xy[a] - xy[a[j]]).sum(1) > spatial["radius_m"] ** 2
@@ -183,7 +187,7 @@ class _Scorer:
                 far = np.abs(a - a[j]) > half
             if far.any():
                 second[i] = cost[far].min()
-        return TrajectoryPart(self.present[q0:q1], best, best_val, second, gmin)
+        return TrajectoryPart(self.present[q0:q1], best, best_val, second, gmin, top=top)
 
 
 def prefilter_match(matcher: Matcher, descriptor: Any, query: np.ndarray, ref: np.ndarray,
@@ -201,7 +205,7 @@ def prefilter_match(matcher: Matcher, descriptor: Any, query: np.ndarray, ref: n
     if not matcher.can_stream():
         raise no_trajectories("")
     if nq == 0 or nr == 0:
-        return Matches(np.full(nq, -1, np.int64), np.full(nq, -np.inf))
+        return unmatched(nq, nr)
     plan = matcher.stream_plan(geometry, nq, nr)
     if not isinstance(plan, TrajectoryPlan):
         raise no_trajectories("" if plan is None else " (its streaming path is already linear in memory)")
@@ -234,7 +238,7 @@ def prefilter_match(matcher: Matcher, descriptor: Any, query: np.ndarray, ref: n
     else:
         parts = [run(b) for b in blocks]
     if not np.isfinite(min(p.gmin for p in parts)):
-        return Matches(np.full(nq, -1, np.int64), np.full(nq, -np.inf))
+        return unmatched(nq, nr)
     log.info("prefilter: k %d, band %d frames: %d of %d queries have a finite trajectory", k, band,
              int(sum(np.isfinite(p.best_val).sum() for p in parts)), int(present.sum()))
-    return matcher.finish_stream(parts, nq)
+    return matcher.finish_stream(parts, nq, nr)

@@ -104,7 +104,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError, LcdError
-from ..matcher import MatchGeometry, Matcher, Matches, RowBlock
+from ..matcher import MatchGeometry, Matcher, Matches, RowBlock, ranked_refs, top_k
 from ..threads import kernel_threads
 from .trajectory import TrajectoryPart, TrajectoryPlan
 
@@ -216,6 +216,7 @@ class SeqSLAM(Matcher):
         "rwindow": "10m",
         "score": "ratio_dthresh",
         "causal": False,
+        "reverse": False,
     }
     param_docs: dict[str, str] = {
         "ds": "sequence length: a query's window holds ds + 1 query frames; frames (integer) or metres of "
@@ -232,6 +233,8 @@ class SeqSLAM(Matcher):
                  "(-best cost per query frame)",
         "causal": "true: the window is the query and the ds frames before it (online); false: centred on the "
                   "query (OpenSeqSLAM)",
+        "reverse": "true: also search trajectories backwards through the references (velocities -vmax .. -vmin), "
+                   "which find places revisited in the opposite direction; false: forward only (OpenSeqSLAM)",
     }
 
     def _init(self, conf: dict[str, Any]) -> None:
@@ -245,8 +248,9 @@ class SeqSLAM(Matcher):
         vmin, vmax, vskip = number("vmin"), number("vmax"), number("vskip")
         if vmax < vmin:
             raise ConfigError(f"matcher 'seqslam': vmax ({vmax}) must be >= vmin ({vmin})")
-        if not isinstance(conf["causal"], bool):
-            raise ConfigError(f"matcher 'seqslam': causal must be true or false, got {conf['causal']!r}")
+        for key in ("causal", "reverse"):
+            if not isinstance(conf[key], bool):
+                raise ConfigError(f"matcher 'seqslam': {key} must be true or false, got {conf[key]!r}")
         if conf["score"] not in SCORES:
             raise ConfigError(f"matcher 'seqslam': score must be one of {SCORES}, got {conf['score']!r}")
         n_v = int(np.floor((vmax - vmin) / vskip + 1e-9)) + 1
@@ -264,6 +268,8 @@ class SeqSLAM(Matcher):
         k = np.arange(self.ds + 1)
         # Offsets floor(k v); the epsilon keeps products such as 5 * 1.2 from flooring to 5.
         offsets = np.floor(k[None, :] * self.velocities[:, None] + 1e-9).astype(np.int64)
+        if self.conf["reverse"]:  # each forward trajectory mirrored: velocity -v
+            offsets = np.concatenate([offsets, -offsets])
         offsets = np.unique(offsets, axis=0)  # velocities with identical trajectories: once
         self.centre = self.ds if self.conf["causal"] else self.ds // 2
         c = self.centre
@@ -365,15 +371,16 @@ class SeqSLAM(Matcher):
         return m
 
     def _match_rows(self, dist: np.ndarray, allowed: np.ndarray | None, present: np.ndarray, q_lo: int,
-                    q_hi: int, half: int, spatial: dict[str, Any], outs: tuple[np.ndarray, np.ndarray, np.ndarray],
-                    lone_rows: dict[int, np.ndarray], n_ref: int) -> float:
-        """Best anchor, its cost and the second best cost (into `outs`) of queries q_lo..q_hi,
-        block by block; queries without a finite trajectory keep their enhanced row in
+                    q_hi: int, half: int, spatial: dict[str, Any],
+                    outs: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], lone_rows: dict[int, np.ndarray],
+                    n_ref: int) -> float:
+        """Best anchor, its cost, the second best cost and the anchors ranked by cost (into
+        `outs`) of queries q_lo..q_hi, block by block; queries without a finite trajectory keep their enhanced row in
         `lone_rows`. Returns the minimum of step 1 over the rows it enhanced. `dist` may hold
         the first columns of a problem of `n_ref` references (`_fill`)."""
         nr = dist.shape[1]
         c, ds, B = self.centre, self.ds, _BLOCK_ROWS
-        best, best_val, second = outs
+        best, best_val, second, top = outs
         if "ref_xy" in spatial:
             spatial = {**spatial, "ref_xy": spatial["ref_xy"][:nr]}
         width = self.pad_left + nr + self.pad_right
@@ -388,6 +395,7 @@ class SeqSLAM(Matcher):
                 gmin = min(gmin, self._fill(dist, allowed, present, q0 + ds, window[ds:], n_ref))
             b = min(B, q_hi - q0)
             cost = self._block_costs(window, b, nr, scratch, total)
+            top[q0 : q0 + b] = ranked_refs(cost, top.shape[1])
             bb, bv, sv = _best_and_second(cost, half, **spatial)
             best[q0 : q0 + b], best_val[q0 : q0 + b], second[q0 : q0 + b] = bb, bv, sv
             for i in np.nonzero(present[q0 : q0 + b] & ~np.isfinite(bv))[0]:
@@ -407,8 +415,9 @@ class SeqSLAM(Matcher):
             present = allowed.any(axis=1)
         else:
             present = np.ones(nq, dtype=bool)
+        top = np.full((nq, top_k(nr)), -1, np.int64)
         if not present.any():
-            return Matches(pred, score)
+            return Matches(pred, score, top)
 
         B = _BLOCK_ROWS
         best = np.empty(nq, dtype=np.int64)
@@ -425,14 +434,14 @@ class SeqSLAM(Matcher):
 
         def run(k: int) -> float:
             return self._match_rows(dist, allowed, present, edges[k], edges[k + 1], half, spatial,
-                                    (best, best_val, second), lone_rows, nr)
+                                    (best, best_val, second, top), lone_rows, nr)
 
         if runs == 1:
             gmin = run(0)
         else:
             with ThreadPoolExecutor(runs) as pool:
                 gmin = min(pool.map(run, range(runs)))
-        return self._scores(present, best, best_val, second, gmin, lone_rows, half, spatial)
+        return self._scores(present, best, best_val, second, top, gmin, lone_rows, half, spatial)
 
     # -- the streaming capability (lcdbench.matchers.streaming, prefilter) ----------------------
     def _stream_plan(self, n_query: int, n_ref: int) -> TrajectoryPlan:
@@ -458,17 +467,18 @@ class SeqSLAM(Matcher):
         else:
             present = np.ones(rows, dtype=bool)
         best, best_val, second = np.zeros(rows, np.int64), np.full(rows, np.inf), np.full(rows, np.inf)
+        top = np.full((rows, top_k(block.n_ref)), -1, np.int64)
         if not present[own].any():  # its own rows hold no candidate, so nothing for gmin either
-            return TrajectoryPart(present[own], best[own], best_val[own], second[own], np.inf)
+            return TrajectoryPart(present[own], best[own], best_val[own], second[own], np.inf, top=top[own])
         lone: dict[int, np.ndarray] = {}
         gmin = self._match_rows(d, w, present, own.start, own.stop, self.rwindow // 2, self._spatial(),
-                                (best, best_val, second), lone, block.n_ref)
+                                (best, best_val, second, top), lone, block.n_ref)
         lone_rows = {}
         for i, row in lone.items():
             full = np.full(block.n_ref, np.inf, np.float32)
             full[:nr] = row
             lone_rows[block.r0 + i] = full
-        return TrajectoryPart(present[own], best[own], best_val[own], second[own], gmin, lone_rows)
+        return TrajectoryPart(present[own], best[own], best_val[own], second[own], gmin, lone_rows, top[own])
 
     def _finish(self, parts: list[TrajectoryPart]) -> Matches:
         """Step 3 over the parts of all queries (`_scores`, the full path's own last step)."""
@@ -479,8 +489,8 @@ class SeqSLAM(Matcher):
         def cat(key: str) -> np.ndarray:
             return np.concatenate([getattr(p, key) for p in parts])
 
-        return self._scores(cat("present"), cat("best"), cat("best_val"), cat("second"), min(p.gmin for p in parts),
-                            lone, self.rwindow // 2, self._spatial())
+        return self._scores(cat("present"), cat("best"), cat("best_val"), cat("second"), cat("top"),
+                            min(p.gmin for p in parts), lone, self.rwindow // 2, self._spatial())
 
     def warm_up(self) -> float:
         """Compile (or load from numba's disk cache) the kernels `match` calls: the trajectory
@@ -497,11 +507,13 @@ class SeqSLAM(Matcher):
             return {}
         return {"ref_xy": np.asarray(self._geometry.ref_xy, np.float64), "radius_m": self._exclusion_m()}
 
-    def _scores(self, present: np.ndarray, best: np.ndarray, best_val: np.ndarray, second: np.ndarray, gmin: float,
-                lone_rows: dict[int, np.ndarray], half: int, spatial: dict[str, Any]) -> Matches:
-        """Matches from every query's best anchor, its cost and the second best cost (step 3),
-        given the minimum of step 1 over all enhanced rows; `lone_rows` hold the enhanced rows of
-        queries without a finite trajectory. Shared by the full-matrix and streaming paths."""
+    def _scores(self, present: np.ndarray, best: np.ndarray, best_val: np.ndarray, second: np.ndarray,
+                top: np.ndarray, gmin: float, lone_rows: dict[int, np.ndarray], half: int,
+                spatial: dict[str, Any]) -> Matches:
+        """Matches from every query's best anchor, its cost, the second best cost and its anchors
+        ranked by cost (step 3), given the minimum of step 1 over all enhanced rows; `lone_rows`
+        hold the enhanced rows of queries without a finite trajectory (ranked by their own
+        values). Shared by the full-matrix and streaming paths."""
         nq = len(present)
         c, ds = self.centre, self.ds
         pred = np.full(nq, -1, dtype=np.int64)
@@ -519,13 +531,17 @@ class SeqSLAM(Matcher):
         ok = present & np.isfinite(best_val)
         pred[ok] = best[ok]
         score[ok] = score_all[ok]
+        top = top.copy()
+        top[~ok] = -1
         if lone_rows:
             log.debug("seqslam: %d queries matched on their own row (no finite trajectory)", len(lone_rows))
             idx = np.array(sorted(lone_rows))
-            bb, bv, sv = _best_and_second(np.stack([lone_rows[i] for i in idx]), half, **spatial)
+            rows = np.stack([lone_rows[i] for i in idx])
+            top[idx] = ranked_refs(rows, top.shape[1])
+            bb, bv, sv = _best_and_second(rows, half, **spatial)
             pred[idx] = bb
             score[idx] = -(bv - gmin) if self.score_kind == "cost" else _ratio_score(bv - gmin, sv - gmin)
-        return Matches(pred, score)
+        return Matches(pred, score, top)
 
 
 class OpenSeqSLAM(SeqSLAM):
@@ -533,4 +549,5 @@ class OpenSeqSLAM(SeqSLAM):
     Rwindow 10), ratio score."""
 
     name = "openseqslam"
-    default_conf: dict[str, Any] = {**SeqSLAM.default_conf, "ds": 10, "contrast_window": 10, "rwindow": 10, "score": "ratio"}
+    default_conf: dict[str, Any] = {**SeqSLAM.default_conf, "ds": 10, "contrast_window": 10, "rwindow": 10, "score": "ratio",
+                                    "reverse": False}

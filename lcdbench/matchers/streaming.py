@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError, LcdError
-from ..matcher import MatchGeometry, Matcher, Matches, RowBlock, StreamPlan, check_geometry
+from ..matcher import MatchGeometry, Matcher, Matches, RowBlock, StreamPlan, check_geometry, unmatched
 from ..threads import kernel_threads, one_blas_thread
 
 log = logging.getLogger(__name__)
@@ -293,13 +293,13 @@ def _stream_match(matcher: Matcher, source: RowSource, geometry: MatchGeometry |
     nq, nr = source.shape
     check_geometry(geometry, nq, nr)
     if nq == 0 or nr == 0:
-        return Matches(np.full(nq, -1, np.int64), np.full(nq, -np.inf))
+        return unmatched(nq, nr)
     plan = matcher.stream_plan(geometry, nq, nr)
     if plan is None:
         raise _no_stream(matcher)
     present = source.present()
     if not present.any():
-        return Matches(np.full(nq, -1, np.int64), np.full(nq, -np.inf))
+        return unmatched(nq, nr)
     job = _Job(matcher, source, plan, block_rows(plan, nr))
     if executor is None:
         threads = kernel_threads(os.cpu_count() or 1)
@@ -312,7 +312,7 @@ def _stream_match(matcher: Matcher, source: RowSource, geometry: MatchGeometry |
         got = dict(zip(ranges, parts))
     else:
         got = _on_executor(executor, job, nq)
-    return matcher.finish_stream([p for r in sorted(got) for p in got[r]], nq)
+    return matcher.finish_stream([p for r in sorted(got) for p in got[r]], nq, nr)
 
 
 def _on_executor(executor: Any, job: _Job, nq: int) -> dict[tuple[int, int], Any]:

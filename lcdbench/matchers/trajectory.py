@@ -46,7 +46,8 @@ class TrajectoryPart:
     second best cost (sums of values before the search's final shift); the least value over
     the candidate entries of the rows it read (`gmin`); and, by query index, the rows of
     present queries without any finite trajectory (n_ref values, +inf where not a candidate),
-    which are matched on their own row."""
+    which are matched on their own row; `top` (queries, min(TOP_K, n_ref)) the anchors ranked
+    by cost, best first, -1 padded (None: not ranked)."""
 
     present: np.ndarray
     best: np.ndarray
@@ -54,3 +55,4 @@ class TrajectoryPart:
     second: np.ndarray
     gmin: float
     lone_rows: dict[int, np.ndarray] = field(default_factory=dict)
+    top: np.ndarray | None = None
