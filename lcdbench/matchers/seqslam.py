@@ -13,8 +13,12 @@ Steps (OpenSeqSLAM: doContrastEnhancement, doFindMatches):
    the ds previous frames, for online loop closure). A trajectory with velocity v visits
    references s + floor(k v) for k = 0 .. ds (the offsets of OpenSeqSLAM); its cost is the
    sum of the enhanced values along it; velocities run vmin, vmin + vskip, .., vmax (those with
-   identical offsets are searched once). A trajectory is named by its *anchor*, the reference
-   it pairs with query q (k = c); the cost of anchor a is the minimum over velocities.
+   identical offsets are searched once). With `reverse` every forward trajectory is also
+   searched mirrored, references s - floor(k v) (velocity -v): a place revisited in the
+   opposite direction (KITTI 08, sim 08 and 10) is a trajectory backwards through the
+   references, which forward velocities never visit. A trajectory is named by its *anchor*,
+   the reference it pairs with query q (k = c); the cost of anchor a is the minimum over
+   velocities (both directions).
 3. **Match and score.** pred_ref = the anchor of least cost; `best` = that cost, `second` =
    the least cost among anchors more than Rwindow / 2 away from it. OpenSeqSLAM reports the
    ratio best / second (lower = more confident); this matcher reports
@@ -23,6 +27,7 @@ Steps (OpenSeqSLAM: doContrastEnhancement, doFindMatches):
 
    a monotone transform of it (same ranking, same PR curve). When no anchor lies outside the
    window (too few candidates) or second is 0, score = 0: no evidence of distinctiveness.
+   `top_refs` ranks the anchors by their cost, best first (the costs the ratio compares).
 
 Windows in metres. `ds`, `rwindow` and `contrast_window` take a frame count (an integer,
 OpenSeqSLAM's unit) or a length of travel such as "40m", converted per sequence into frames
