@@ -47,9 +47,9 @@ def cli(debug: bool, verbose: int) -> None:
 
 
 def _register() -> None:
-    from . import bench, cache, listing, report, run, score, show, simulate, study, train
+    from . import bench, cache, listing, report, run, score, show, simulate, study, train, truth
 
-    for mod in (listing, run, bench, score, report, train, simulate, show, study, cache):
+    for mod in (listing, run, bench, score, report, train, simulate, show, study, cache, truth):
         cli.add_command(mod.command)
 
 
