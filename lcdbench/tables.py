@@ -78,5 +78,5 @@ def run_summary(result: Result, tablefmt: str = "github") -> str:
     if t.get("stages_cached"):
         notes.append("cached: the stage's input came from the cache, so this run did not measure it.")
     notes.append("warm-up: first calls (JIT compilation, model set-up), outside every stage figure.")
-    return (tabulate(rows, headers=headers, tablefmt=tablefmt) + "\n\n" + timing + "\n\n"
+    return (tabulate(rows, headers=headers, tablefmt=tablefmt, disable_numparse=True) + "\n\n" + timing + "\n\n"
             + "\n".join(notes))
