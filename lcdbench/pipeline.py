@@ -79,6 +79,7 @@ class _SequenceOutcome:
     compile_s: dict[str, float] = field(default_factory=dict)
     cache_fill: dict[str, float] = field(default_factory=dict)
     mapping_wall_s: float = float("nan")
+    query_scan: str | None = None
 
 
 @dataclass
@@ -120,11 +121,14 @@ class SequenceDistances:
     #: The mapping pass's wall time less its waits for scans (with the time the mapping thread
     #: waited for a core while scans were read ahead); `mapping_s` is that thread's CPU time.
     mapping_wall_s: float = float("nan")
+    #: Where the queries' `scan` input came from (view_scans.SCAN_SOURCES; None: no scan input).
+    query_scan: str | None = None
 
 
 def _feature_metas(seq: Sequence, descriptor: Descriptor, viewpoints: dict[str, np.ndarray],
-                   sets: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """The feature cache entry of every viewpoint set (empty when the cache is off)."""
+                   sets: dict[str, Any], sensor_at: dict[str, np.ndarray] | None = None) -> dict[str, dict[str, Any]]:
+    """The feature cache entry of every viewpoint set (empty when the cache is off); a set whose
+    scans are taken at a sensor viewpoint of its own keys on it and on the scans' source."""
     from . import feature_cache
     from .frames import hash_arrays
     from .hashing import digest
@@ -139,28 +143,40 @@ def _feature_metas(seq: Sequence, descriptor: Descriptor, viewpoints: dict[str, 
     ident = seq.identity() if needs_scan else ""
     out = {}
     for name, vp in viewpoints.items():
-        key = {"maps": sets[name].key if name in sets else None,
-               "scan": {"sequence": ident, "viewpoints": hash_arrays(np.asarray(vp, np.float64))} if needs_scan else None}
+        scan = {"sequence": ident, "viewpoints": hash_arrays(np.asarray(vp, np.float64))} if needs_scan else None
+        if scan is not None and name in (sensor_at or {}):
+            from .mapping.view_scans import scan_source
+            from .mapping.virtual_scan import VERSION
+
+            source = scan_source(seq)
+            scan["taken_at"] = hash_arrays(np.asarray(sensor_at[name], np.float64))
+            scan["source"] = source if source == "simulated" else f"{source}-{VERSION}"
+        key = {"maps": sets[name].key if name in sets else None, "scan": scan}
         out[name] = feature_cache.entry_meta(digest(key, 32), code, phash)
     return out
 
 
 def _describe_sets(seq: Sequence, descriptor: Descriptor, viewpoints: dict[str, np.ndarray], sets: dict[str, Any],
-                   mapper_conf: dict[str, Any] | None) -> tuple[dict[str, np.ndarray], dict[str, float], float, bool, float]:
+                   mapper_conf: dict[str, Any] | None, sensor_at: dict[str, np.ndarray] | None = None,
+                   ) -> tuple[dict[str, np.ndarray], dict[str, float], float, bool, float, float]:
     """Features of every named set (map sets from `sets`; for the `scan` input, the viewpoints
-    in the map frame), each scan read once for all sets, each set read from the feature cache
-    when it is there; also the describe seconds per set (0 for cached sets), the seconds spent
-    turning scans into viewpoint frames, whether every set came from the cache, and the
-    seconds of the first-call warm-up (one frame described before the timed pass)."""
+    in the map frame, a set in `sensor_at` seeing the scan taken at its own sensor viewpoint:
+    lcdbench.mapping.view_scans), each scan read once for all sets, each set read from the
+    feature cache when it is there; also the describe seconds per set (0 for cached sets), the
+    seconds spent making scans at sensor viewpoints (virtual) and turning scans into viewpoint
+    frames, whether every set came from the cache, the seconds of the first-call warm-up (one
+    frame described before the timed pass) and the seconds spent simulating scans at sensor
+    viewpoints."""
     from . import feature_cache
-    from .mapping.build import mapper_conf_for, scan_batch
+    from .mapping.build import mapper_conf_for
+    from .mapping.view_scans import ViewScans
 
     n = len(seq)
     spec = descriptor.map_spec
     res = mapper_conf_for(spec, mapper_conf)["resolution_m"]
     needs_scan = "scan" in descriptor.inputs
     step = SCAN_BATCH if needs_scan else DESCRIBE_BATCH
-    metas = _feature_metas(seq, descriptor, viewpoints, sets)
+    metas = _feature_metas(seq, descriptor, viewpoints, sets, sensor_at)
     feats: dict[str, np.ndarray] = {}
     for name, meta in metas.items():
         hit = feature_cache.load(meta, n)
@@ -170,6 +186,8 @@ def _describe_sets(seq: Sequence, descriptor: Descriptor, viewpoints: dict[str, 
     spent = dict.fromkeys(viewpoints, 0.0)
     scan_cost = warm_s = 0.0
     parts: dict[str, list[np.ndarray]] = {name: [] for name in todo}
+    view_scans = ViewScans(seq, {k: viewpoints[k] for k in todo},
+                           {k: v for k, v in (sensor_at or {}).items() if k in todo}) if needs_scan else None
 
     def batch_of(name: str, a: int, b: int, scans: dict[str, MapBatch]) -> MapBatch:
         batch = sets[name].batch(descriptor.inputs, spec, res, slice(a, b)) if name in sets else MapBatch()
@@ -180,8 +198,8 @@ def _describe_sets(seq: Sequence, descriptor: Descriptor, viewpoints: dict[str, 
     for a in range(0, n if todo else 0, step):
         b = min(n, a + step)
         scans = {}
-        if needs_scan:
-            scans, cost = scan_batch(seq, range(a, b), {k: viewpoints[k] for k in todo})
+        if view_scans is not None:
+            scans, cost = view_scans.batch(range(a, b))
             scan_cost += cost
         if a == 0:  # compile kernels / initialise models outside the timed describe
             t0 = time.perf_counter()
@@ -200,7 +218,8 @@ def _describe_sets(seq: Sequence, descriptor: Descriptor, viewpoints: dict[str, 
         feats[name] = np.concatenate(parts[name]) if parts[name] else np.zeros((0, 0), np.float32)
         if name in metas and len(feats[name]) == n:
             feature_cache.save(metas[name], feats[name])
-    return {name: feats[name] for name in viewpoints}, spent, scan_cost, not todo, warm_s
+    simulate_s = view_scans.simulate_s if view_scans is not None else 0.0
+    return {name: feats[name] for name in viewpoints}, spent, scan_cost, not todo, warm_s, simulate_s
 
 
 def sequence_distances(
@@ -213,7 +232,12 @@ def sequence_distances(
     described at their K headings (+ 2 pi k / K, cut in the mapping pass) and the distance is
     Descriptor.rotation_distance over them (by default the minimum). With `stream` (and no
     rotation search) no matrix is computed: `stream` of the result serves the distances by
-    blocks of query rows to the streaming matcher path."""
+    blocks of query rows to the streaming matcher path.
+
+    A descriptor of the raw `scan` under a viewpoint protocol gets, for its queries, the scan a
+    sensor at the perturbed viewpoint would have taken (lcdbench.mapping.view_scans: simulated
+    on the simulator, a virtual scan of the local map on recorded data; `query_scan` of the
+    result says which); map inputs are cut from the local map as before."""
     from .frames import TimedSequence
     from .mapping.build import (extract_view_maps, frame_viewpoints, map_frame, rotated_viewpoints, rotation_fraction,
                                 rotation_key)
@@ -257,9 +281,16 @@ def sequence_distances(
     dropped = int(max([int(m.timing.get("dropped_points", 0) or 0) for m in sets.values()] or [0]))
 
     timed = TimedSequence(seq)
-    feats, spent, scan_cost, feats_cached, warm_s = _describe_sets(timed, descriptor, all_vps, sets, mapper_conf or None)
+    sensor_at = {k: viewpoints["query"] for k in qkeys} if "query" in viewpoints and "scan" in descriptor.inputs else {}
+    query_scan = None
+    if "scan" in descriptor.inputs:
+        from .mapping.view_scans import scan_source
+
+        query_scan = scan_source(seq) if sensor_at else "own"
+    feats, spent, scan_cost, feats_cached, warm_s, simulate_s = _describe_sets(
+        timed, descriptor, all_vps, sets, mapper_conf or None, sensor_at)
     if "scan" in descriptor.inputs and not feats_cached:
-        scan_s = (0.0 if np.isnan(scan_s) else scan_s) + timed.read_s
+        scan_s = (0.0 if np.isnan(scan_s) else scan_s) + timed.read_s + simulate_s
         mapping_s = (0.0 if np.isnan(mapping_s) else mapping_s) + scan_cost
         dropped = max(dropped, dropped_points(seq))
     describe_s = nan if feats_cached else sum(spent.values())
@@ -292,7 +323,7 @@ def sequence_distances(
     return SequenceDistances(
         seq.id, len(seq), xy_yaw, query_vp, dist, None if source is not None else protocol.candidates(len(seq)),
         geometry, scan_s, sets_in_pass, mapping_s, describe_s, n_described, distance_s, from_cache, dropped,
-        K, argmin, cut_s, query_describe_s, source, feats_cached, compile_s, cache_fill, mapping_wall_s,
+        K, argmin, cut_s, query_describe_s, source, feats_cached, compile_s, cache_fill, mapping_wall_s, query_scan,
     )
 
 
@@ -449,7 +480,7 @@ def _run_sequence(seq: Sequence, resolved: ResolvedRun, descriptor: Descriptor, 
     return _SequenceOutcome(
         arrays, metrics, sd.n_frames, sd.scan_s, sd.sets_in_pass, sd.mapping_s, sd.describe_s, sd.n_described,
         sd.distance_s + matching_s, sd.maps_from_cache, matcher.resolved(), sd.dropped_points, sd.cut_s,
-        sd.query_describe_s, sd.features_from_cache, compile_s, sd.cache_fill, sd.mapping_wall_s,
+        sd.query_describe_s, sd.features_from_cache, compile_s, sd.cache_fill, sd.mapping_wall_s, sd.query_scan,
     )
 
 
@@ -608,4 +639,12 @@ def run(config: RunConfig, out_dir: str | Path | None = None, command: str | Non
         matcher_resolved={s: o.matcher_resolved for s, o in outcomes.items() if o.matcher_resolved},
         rotations=resolved.rotations, rotations_requested=config.rotations, map_frame=resolved.map_frame,
         **({"dataset_notes": notes} if notes else {}),
+        **_query_scans(outcomes),
     )
+
+
+def _query_scans(outcomes: dict[str, _SequenceOutcome]) -> dict[str, Any]:
+    """result.json's `query_scans`: per sequence, where the queries' raw scans came from
+    (lcdbench.mapping.view_scans.SCAN_SOURCES); absent for descriptors of maps only."""
+    got = {s: o.query_scan for s, o in outcomes.items() if o.query_scan is not None}
+    return {"query_scans": got} if got else {}

@@ -9,7 +9,8 @@ recipe, the scenario parameters except the frame count (so `sim:frames=N` shares
 the full sequence, whose first N frames are the same bytes), the sensor and the noise seed (not
 the simulator's code: `tests/test_sim_sources.py` makes a code change come with a new
 `SIM_VERSION`, see CONTRIBUTING.md, "Changing the simulator"); the meta adds the frame index, a digest of its pose and its time since the first frame (the clock
-of the world's moving objects). Entries are written atomically (temporary
+of the world's moving objects). A scan taken at another pose at a frame's time (a viewpoint
+protocol's query scan, `SimSequence.points_at`) is `<frame>-<pose digest>.npz` beside it. Entries are written atomically (temporary
 file and rename, so a concurrent reader never sees half a file); one that cannot be read back
 (unreadable zip, CRC error, wrong keys, meta or dtype) is logged in one line and simulated again.
 
@@ -67,10 +68,13 @@ def sequence_meta(scenario: Any, sensor: Any) -> dict[str, Any]:
     }, sort_keys=True, default=str))
 
 
-def entry_path(seq_meta: dict[str, Any], frame: int) -> Path:
-    """Where frame `frame` of the sequence with meta `seq_meta` is stored."""
+def entry_path(seq_meta: dict[str, Any], frame: int, pose: np.ndarray | None = None) -> Path:
+    """Where frame `frame` of the sequence with meta `seq_meta` is stored; with `pose`, the scan
+    taken at that pose at the frame's time (a perturbed viewpoint's), beside the frame's own."""
     key = digest(seq_meta, 32)
-    return scans_dir() / key / f"{frame:06d}.npz"
+    if pose is None:
+        return scans_dir() / key / f"{frame:06d}.npz"
+    return scans_dir() / key / f"{frame:06d}-{hash_arrays(np.asarray(pose, np.float64))[:16]}.npz"
 
 
 def _frame_meta(seq_meta: dict[str, Any], frame: int, pose: np.ndarray, clock: float) -> str:
@@ -98,14 +102,17 @@ def _read(path: Path, meta: str) -> np.ndarray:
     return points
 
 
-def cached_scan(scenario: Any, sensor: Any, frame: int, simulate: Callable[[], np.ndarray]) -> np.ndarray:
+def cached_scan(scenario: Any, sensor: Any, frame: int, simulate: Callable[[], np.ndarray],
+                pose: np.ndarray | None = None) -> np.ndarray:
     """Scan `frame` of a simulated sequence (its Scenario and SensorConfig): read from the cache,
-    or `simulate()`d and stored. A corrupt entry is logged and replaced."""
+    or `simulate()`d and stored. With `pose`, the scan taken at that pose at the frame's time
+    (an entry of its own, keyed by the pose). A corrupt entry is logged and replaced."""
     if not enabled():
         return simulate()
     seq_meta = sequence_meta(scenario, sensor)
-    path = entry_path(seq_meta, frame)
-    meta = _frame_meta(seq_meta, frame, scenario.poses[frame], scenario.times[frame] - scenario.times[0])
+    path = entry_path(seq_meta, frame, pose)
+    at = scenario.poses[frame] if pose is None else pose
+    meta = _frame_meta(seq_meta, frame, at, scenario.times[frame] - scenario.times[0])
     if path.exists():
         try:
             return _read(path, meta)

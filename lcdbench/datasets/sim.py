@@ -100,10 +100,11 @@ class SimSequence(Sequence):
         """The dynamics' clock at frame i (seconds since the sequence's first frame)."""
         return float(self.times[i] - self.times[0])
 
-    def boxes(self, i: int) -> np.ndarray:
-        """The moving objects (boxes, lcdbench.sim.world.BOX_COLS) within soft_range_m of frame i
-        (the sensor returns next to nothing beyond)."""
-        return self.dynamics.boxes(self.time_of(i), self.poses[i][:2, 3], self.sensor.soft_range_m)
+    def boxes(self, i: int, pose: np.ndarray | None = None) -> np.ndarray:
+        """The moving objects (boxes, lcdbench.sim.world.BOX_COLS) at frame i's time within
+        soft_range_m of `pose` (frame i's own by default; the sensor returns next to nothing beyond)."""
+        at = self.poses[i] if pose is None else pose
+        return self.dynamics.boxes(self.time_of(i), at[:2, 3], self.sensor.soft_range_m)
 
     def _frame(self, i: int) -> int:
         n = len(self)
@@ -119,7 +120,21 @@ class SimSequence(Sequence):
         """Scan i ray-cast now, never read from nor written to the scan cache (for checks of the
         simulator itself: the cache keys on SIM_VERSION, not on the code)."""
         i = self._frame(i)
-        return self.lidar.scan(self.poses[i], C.rng(C.STREAM_NOISE, self.scenario.noise_seed, i), self.boxes(i))
+        return self.simulate_at(i, self.poses[i])
+
+    def points_at(self, i: int, pose: np.ndarray) -> np.ndarray:
+        """The scan a sensor at `pose` (4x4 sensor-to-world) would have taken at frame i's time:
+        the same world, the same moving objects where they stand then and frame i's noise stream
+        (so at frame i's own pose it is scan i); (N, 4) in the sensor frame of `pose`, cached
+        under its pose like every scan."""
+        i = self._frame(i)
+        pose = np.array(pose, np.float64)
+        return cached_scan(self.scenario, self.sensor, i, lambda: self.simulate_at(i, pose), pose=pose)
+
+    def simulate_at(self, i: int, pose: np.ndarray) -> np.ndarray:
+        """points_at ray-cast now, bypassing the scan cache."""
+        i = self._frame(i)
+        return self.lidar.scan(pose, C.rng(C.STREAM_NOISE, self.scenario.noise_seed, i), self.boxes(i, pose))
 
     def ranges(self, i: int) -> np.ndarray:
         """Noise-free range of every beam of frame i (inf: no return) to the first surface, moving

@@ -33,7 +33,7 @@ from ..progress import progress
 from ..storage import atomic_write_json
 from ..threads import kernel_threads
 from .cache import ViewMaps, entry_key, entry_meta, load_entry, maps_dir, save_entry
-from .extract import cut_views, scan_to_view
+from .extract import cut_views
 from .localmap import LocalMapper, resolve_conf
 
 #: The map frames (the `frame` option of mapper_conf).
@@ -232,23 +232,17 @@ def extract_maps(sequence: Sequence, viewpoints: dict[str, np.ndarray], spec: Ma
     return {name: s.batch(tuple(inputs), spec, res) for name, s in sets.items()}
 
 
-def scan_batch(sequence: Sequence, frames: range, viewpoints: dict[str, np.ndarray]) -> tuple[dict[str, MapBatch], float]:
+def scan_batch(sequence: Sequence, frames: range, viewpoints: dict[str, np.ndarray],
+               sensor_at: dict[str, np.ndarray] | None = None) -> tuple[dict[str, MapBatch], float]:
     """The `scan` input of `frames` for every viewpoint set (name -> (n, 3) x, y, heading, the
-    map frame already applied: frame_viewpoints): each raw scan is read once and expressed in
-    each set's viewpoint frame, at the sensor height of the frame's true pose. Also returns the
-    seconds spent turning scans into viewpoint frames (reading apart)."""
-    poses = np.asarray(sequence.poses, np.float64)
-    vps = {name: np.asarray(v, np.float64) for name, v in viewpoints.items()}
-    parts: dict[str, list[np.ndarray]] = {name: [] for name in vps}
-    cost = 0.0
-    scans = iter_points(sequence, frames, kernel_threads(os.cpu_count() or 1))
-    for i in frames:
-        raw = next(scans)
-        t0 = time.perf_counter()
-        for name, v in vps.items():
-            parts[name].append(scan_to_view(raw, poses[i], v[i], poses[i, 2, 3]))
-        cost += time.perf_counter() - t0
-    return {name: MapBatch.from_scans(*p) for name, p in parts.items()}, cost
+    map frame already applied: frame_viewpoints), at the sensor height of the frame's true pose:
+    each raw scan is read once and expressed in each set's viewpoint frame; a set in `sensor_at`
+    (name -> (n, 3) world x, y, heading of its sensor) sees the scan taken there instead (see
+    lcdbench.mapping.view_scans; for a virtual scan the frames must follow on from the first of
+    the sequence). Also returns the seconds spent making and moving scans (reading apart)."""
+    from .view_scans import ViewScans
+
+    return ViewScans(sequence, viewpoints, sensor_at).batch(frames)
 
 
 def _timing_path(entry: Path) -> Path:
