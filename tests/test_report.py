@@ -19,23 +19,34 @@ from lcdbench.reporting.collect import aggregate, load_runs
 DATA = Path(__file__).resolve().parent / "data"
 GOLDEN_RUNS = DATA / "golden_runs"
 GOLDEN_MD = DATA / "golden_report.md"
+#: The golden report's appendix pages (tables/*.md; their CSV and LaTeX are checked elsewhere).
+GOLDEN_PAGES = DATA / "golden_report_tables"
 
 
 def test_golden_markdown(tmp_path: Path) -> None:
     out = make_report([GOLDEN_RUNS], tmp_path / "report.md")
     text = out.read_text()
+    pages = {p.name: p.read_text() for p in sorted((tmp_path / "tables").glob("*.md"))}
     if os.environ.get("LCDBENCH_UPDATE_GOLDEN") == "1":
         GOLDEN_MD.write_text(text)
+        shutil.rmtree(GOLDEN_PAGES, ignore_errors=True)
+        GOLDEN_PAGES.mkdir()
+        for name, page in pages.items():
+            (GOLDEN_PAGES / name).write_text(page)
     assert text == GOLDEN_MD.read_text()
-    for png in ("pr_T1_R1.png", "pr_T10_R1.5.png", "auc.png"):
+    assert pages == {p.name: p.read_text() for p in sorted(GOLDEN_PAGES.glob("*.md"))}
+    for png in ("pr_T1_R1_seqslam.png", "pr_T10_R1.5_seqslam.png", "heatmap_auc_ap.png"):
         assert (tmp_path / png).stat().st_size > 1000
-        assert f"]({png})" in text
+        assert f"]({png})" in text or f"](../{png})" in pages["figures.md"]
+    assert "](heatmap_auc_ap.png)" in text
 
 
 def test_golden_content_is_labelled() -> None:
     text = GOLDEN_MD.read_text()
     assert "SIMULATED" in text
-    assert "The paper's Table I" in text and "The paper's Table III" in text
+    assert "## Table I side by side" in text and "## Table III side by side" in text
+    assert "The paper's Table I" in (GOLDEN_PAGES / "paper.md").read_text()
+    assert "The paper's Table III" in (GOLDEN_PAGES / "timings.md").read_text()
     assert "Warning" not in text
 
 
@@ -67,13 +78,16 @@ def test_mixed_machines_warn(tmp_path: Path) -> None:
 
 
 def test_cli_formats(tmp_path: Path) -> None:
-    for fmt in ("md", "csv", "json"):
+    for fmt in ("md", "csv", "json", "latex"):
         out = tmp_path / f"r.{fmt}"
         res = CliRunner().invoke(cli, ["report", str(GOLDEN_RUNS), "-o", str(out), "--format", fmt, "--no-figures"])
         assert res.exit_code == 0, res.output
     rows = json.loads((tmp_path / "r.json").read_text())
     assert len(rows) == 4 and {"descriptor", "protocol", "recall_paper_mean", "n_seeds"} <= set(rows[0])
     assert "recall_paper_mean" in (tmp_path / "r.csv").read_text().splitlines()[0]
+    tex = (tmp_path / "r.latex").read_text()
+    assert tex.count("\\begin{table}") == tex.count("\\toprule") == tex.count("\\bottomrule") > 5
+    assert "% paper-recall-at-100pct-precision-paper-convention-table-i" in tex
 
 
 def test_no_results_is_one_line_error(tmp_path: Path) -> None:
@@ -144,7 +158,7 @@ def test_golden_numbers_are_independently_right() -> None:
     per-query arrays by independent code (tests/independent.py), not by the code under test."""
     from independent import mean_std_text, recall_at_full_precision, roc_auc
 
-    text = GOLDEN_MD.read_text()
+    text = (GOLDEN_PAGES / "paper.md").read_text()
     per_cell: dict[tuple[str, str], dict[str, list[float]]] = {}
     for folder in sorted(GOLDEN_RUNS.iterdir()):
         d, p = folder.name.split("__")[:2]

@@ -61,6 +61,11 @@ def _save(root: Path, descriptor: str, protocol: str, seed: int, dataset: str = 
     return folder
 
 
+def _page(report: Path, stem: str) -> str:
+    """An appendix page of the report written to `report` (tables/<stem>.md beside it)."""
+    return (report.parent / "tables" / f"{stem}.md").read_text()
+
+
 def _section(text: str, heading: str, level: str = "##") -> str:
     """The text under `heading` up to the next heading of the same or a higher level."""
     start = text.index(f"{level} {heading}\n")
@@ -124,22 +129,26 @@ def _check_grid(part: str, inputs: dict[tuple[str, str], list[float]], level: st
 def test_mixed_sim_and_real_runs_are_reported_apart(tmp_path: Path) -> None:
     _save_inputs(tmp_path, SIM_INPUTS, "sim")
     _save_inputs(tmp_path, REAL_INPUTS, REAL)
-    text = make_report([tmp_path], tmp_path / "r.md", figures=False).read_text()
+    out = make_report([tmp_path], tmp_path / "r.md", figures=False)
+    text = out.read_text()
     assert "SIMULATED DATA" not in text
     lines = [ln for ln in text.splitlines() if ln.startswith("> **Dataset")]
     assert lines == [f"> **Dataset `{REAL}`** (3 runs): **real data**: recorded scans read by lcdbench.",
                      "> **Dataset `sim`** (7 runs): **SIMULATED**: lcdbench's embedded LiDAR simulator (a procedural "
                      "city scanned by a simulated HDL-64E)."]
     assert "> **Warning:** results mix datasets" in text
-    real = _section(text, f"Dataset `{REAL}` (real)")
-    sim = _section(text, "Dataset `sim` (SIMULATED)")
-    _check_grid(real, REAL_INPUTS, "###")
-    _check_grid(sim, SIM_INPUTS, "###")
+    # each dataset has appendix pages of its own, linked from page one
+    assert "](tables/folder-dataset-paper.md)" in text and "](tables/sim-paper.md)" in text
+    real = _page(out, "folder-dataset-paper")
+    sim = _page(out, "sim-paper")
+    assert real.startswith(f"# Paper grid — dataset `{REAL}` (real)") and "(SIMULATED)" in sim.splitlines()[0]
+    _check_grid(real, REAL_INPUTS, "##")
+    _check_grid(sim, SIM_INPUTS, "##")
     assert "ours (SIMULATED)" not in real and "— ours, " in real
     assert "— ours (SIMULATED), " in sim
-    seeds = _cells(_section(real, "Seeds per cell", "###"))
+    seeds = _cells(_section(_page(out, "folder-dataset-seeds"), "Seeds per cell"))
     assert seeds == {("sad · seqslam", "T1_R1"): "2", ("sad · seqslam", "T10_R1.5"): "1"}
-    seeds = _cells(_section(sim, "Seeds per cell", "###"))
+    seeds = _cells(_section(_page(out, "sim-seeds"), "Seeds per cell"))
     assert seeds == {("sad · seqslam", "T1_R1"): "3", ("sad · seqslam", "T10_R1.5"): "2",
                      ("mix · seqslam", "T1_R1"): "2", ("mix · seqslam", "T10_R1.5"): "—"}
     # the aggregated table keeps them apart too
@@ -151,10 +160,11 @@ def test_mixed_sim_and_real_runs_are_reported_apart(tmp_path: Path) -> None:
 
 def test_all_simulated_runs_get_the_banner(tmp_path: Path) -> None:
     _save_inputs(tmp_path, SIM_INPUTS, "sim")
-    text = make_report([tmp_path], tmp_path / "r.md", figures=False).read_text()
+    out = make_report([tmp_path], tmp_path / "r.md", figures=False)
+    text = out.read_text()
     assert text.splitlines()[2].startswith("> **SIMULATED DATA.** Every number below comes from lcdbench's embedded")
     assert "## Dataset" not in text and "> **Dataset" not in text and "Warning" not in text
-    _check_grid(text, SIM_INPUTS, "##")
+    _check_grid(_page(out, "paper"), SIM_INPUTS, "##")
 
 
 def test_a_real_dataset_alone_is_labelled_real(tmp_path: Path) -> None:
@@ -240,7 +250,7 @@ def test_timing_table_cell_by_cell(tmp_path: Path) -> None:
           machine=_machine(None, 8))
     _save(tmp_path, "3d", "T1_R1", 1, timings=_t(0.7, 6.0, None, threads=None, batch=None, maps_from_cache=False),
           machine=_machine(None, 8))
-    text = make_report([tmp_path], tmp_path / "r.md", figures=False).read_text()
+    text = _page(make_report([tmp_path], tmp_path / "r.md", figures=False), "timings")
     section = _section(text, "Timings, ms per frame (Table III)")
     header, rows = _table(section)
     assert header == ["network", "CPU", "batch", "threads", "runs", "scan", "mapping", "cut (part of mapping)",
@@ -266,7 +276,7 @@ def test_timing_table_cell_by_cell(tmp_path: Path) -> None:
 
 def test_new_runs_have_no_old_run_footnote(tmp_path: Path) -> None:
     _save(tmp_path, "sad", "T1_R1", 0, timings=_t(0.1, 5.0, [], compile_ms={"describe": 3.0}), machine=_machine())
-    section = _section(make_report([tmp_path], tmp_path / "r.md", figures=False).read_text(),
+    section = _section(_page(make_report([tmp_path], tmp_path / "r.md", figures=False), "timings"),
                        "Timings, ms per frame (Table III)")
     assert "†" not in section and "not recorded" not in section.replace("JIT warm-up", "")
 
@@ -278,7 +288,7 @@ def test_cost_of_rotation_search_shows_cached_stages(tmp_path: Path) -> None:
     d = json.loads((k48 / "result.json").read_text())
     d["rotations"] = d["config"]["rotations"] = 48
     (k48 / "result.json").write_text(json.dumps(d))
-    text = make_report([tmp_path], tmp_path / "r.md", figures=False).read_text()
+    text = _page(make_report([tmp_path], tmp_path / "r.md", figures=False), "timings")
     header, rows = _table(_section(text, "Cost of rotation search"))
     assert header[2:] == ["mapping", "cuts", "describing queries", "matching", "total", "vs K = 1", "runs"]
     match = f"{30.0 / N:.2f}"

@@ -199,10 +199,13 @@ def test_report_draws_the_sweep_with_its_tables(sweep_runs: Path, tmp_path: Path
     from lcdbench.reporting import make_report
     from lcdbench.reporting.collect import ORACLE_LABEL
 
-    text = make_report([sweep_runs], tmp_path / "README.md").read_text()
+    front = make_report([sweep_runs], tmp_path / "README.md").read_text()
     for ext in ("png", "pdf"):
         assert (tmp_path / f"robustness_sweep-heading.{ext}").stat().st_size > 10_000
-    assert "](robustness_sweep-heading.png)" in text and "SIMULATED" in text
+    assert "](robustness_sweep-heading.png)" in front and "SIMULATED" in front
+    assert "](tables/sweep-heading.md)" in front
+    text = (tmp_path / "tables" / "sweep-heading.md").read_text()
+    assert "](../robustness_sweep-heading.png)" in text
     section = text.split("## Robustness to viewpoint noise")[1].split("\n## ")[0]
     auc = section.split("#### ROC AUC")[1].split("####")[0]
     header = next(ln for ln in auc.splitlines() if ln.startswith("| descriptor"))
@@ -217,6 +220,7 @@ def test_report_draws_the_sweep_with_its_tables(sweep_runs: Path, tmp_path: Path
         assert c == mean_std_text(vals, 1, 3)
     assert f"**{ORACLE_LABEL}**" in section
     # the variants sit beside their plain rows in sections of their own
+    text = (tmp_path / "tables" / "paper.md").read_text()
     assert "## Paper grid with rotation search" in text and "## Map frames" in text
     grid = text.split("## Paper grid with rotation search")[1].split("\n## ")[0]
     rows = [ln.split("|")[1].strip() for ln in grid.splitlines() if ln.startswith("| mix")]

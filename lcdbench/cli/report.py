@@ -41,20 +41,30 @@ def _sample_figures(ctx: click.Context, sequence: str, frames: str):
 @click.command("report")
 @click.argument("results", nargs=-1, required=True, type=click.Path(exists=True))
 @click.option("--output", "-o", type=click.Path(dir_okay=False), required=True, help="Output file (e.g. reports/sim/README.md).")
-@click.option("--format", "fmt", type=click.Choice(["md", "csv", "json"]), default="md", show_default=True,
-              help="md: tables and PNG figures beside the file; csv/json: the aggregated table.")
+@click.option("--format", "fmt", type=click.Choice(["md", "csv", "json", "latex"]), default="md", show_default=True,
+              help="md: page one, appendix pages (tables/, every table also CSV and LaTeX) and PNG figures beside "
+                   "the file; latex: every table as booktabs floats in one file; csv/json: the aggregated table.")
 @click.option("--figures/--no-figures", default=True, show_default=True, help="Write PR-curve and AUC figures (md only).")
 @click.option("--samples/--no-samples", default=False, show_default=True,
               help="Also draw sample maps (Fig. 1) and BiGAN reconstructions (Fig. 8); needs the dataset.")
 @click.option("--sample-sequence", default="00", show_default=True, help="Sequence of the sample figures.")
 @click.option("--sample-frames", default="100,400,700", show_default=True, help="Frames of the sample-map figure.")
 @click.option("--notes", type=click.Path(exists=True, dir_okay=False), default=None,
-              help="A markdown file with your discussion, placed after the header.")
+              help="A markdown file with your discussion, placed after the header; {{ ... }} placeholders take "
+                   "their numbers from the results (docs/report.md).")
+@click.option("--export", type=click.Path(file_okay=False), default=None,
+              help="Also write the runs read (upper bounds included) in compact form to this folder: result.json "
+                   "and curves.json per run, no arrays; `lcdbench report` of that folder gives the same report.")
 @click.pass_context
 def command(ctx: click.Context, results: tuple[str, ...], output: str, fmt: str, figures: bool, samples: bool,
-            sample_sequence: str, sample_frames: str, notes: str | None) -> None:
-    """Tables (recall at 100% precision in both conventions, ROC AUC, max F1, AP, timings),
-    mean ± std over noise seeds, and figures, from RESULTS (run folders or folders of runs).
+            sample_sequence: str, sample_frames: str, notes: str | None, export: str | None) -> None:
+    """Tables (recall at 100% precision in both conventions, ROC AUC, max F1, AP, EP, Recall@N,
+    timings), mean ± std over noise seeds, and figures, from RESULTS (run folders, folders of
+    runs, or a compact folder written by --export).
+
+    Page one (OUTPUT) holds the paper's Table I and Table III side by side with ours and the
+    revisit summary; the appendix pages under tables/ beside it hold every table, each also as
+    CSV and LaTeX (booktabs).
 
     Each dataset has a part of its own (runs of different datasets are never averaged); the
     SIMULATED notice heads the report only when every run is simulated, else one line per
@@ -72,5 +82,5 @@ def command(ctx: click.Context, results: tuple[str, ...], output: str, fmt: str,
     extra = _sample_figures(ctx, sample_sequence, sample_frames) if (samples and figures) else None
     text = Path(notes).read_text() if notes else None
     path = make_report(list(results), output, fmt=fmt, figures=figures, sample_figures=extra, notes=text,
-                       command=invocation())
+                       command=invocation(), export=export, notes_name=notes or "notes")
     click.echo(f"wrote {path}")

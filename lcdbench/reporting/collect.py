@@ -27,6 +27,8 @@ log = logging.getLogger(__name__)
 #: Scalar columns of the long table, from a Result.
 METRIC_COLUMNS = (
     "recall_paper", "recall_strict", "roc_auc", "max_f1", "average_precision",
+    "max_f1_strict", "average_precision_strict", "extended_precision", "extended_precision_strict",
+    "recall_at_1", "recall_at_5", "recall_at_10", "recall_at_25",
     "descriptor_ms_per_frame", "mapping_ms_per_frame", "matching_ms_total",
     "top1_correct", "matching_ms_per_frame", "cut_ms_per_frame", "query_describe_ms_per_frame",
 )
@@ -186,6 +188,34 @@ def _f(x: object) -> float:
     return np.nan if x is None else float(x)  # null in result.json is a NaN metric
 
 
+#: The N of Recall@N columns (`recall_at_<N>`).
+RECALL_NS = (1, 5, 10, 25)
+
+
+def convention_value(m: dict, key: str, convention: str = "paper") -> float:
+    """`m[key]` in one convention: new results store `{"paper": .., "strict": ..}`, older ones
+    one float, which is the paper convention (the strict value is then NaN, not recorded)."""
+    v = m.get(key)
+    if isinstance(v, dict):
+        return _f(v.get(convention))
+    return _f(v) if convention == "paper" else np.nan
+
+
+def metric_columns(m: dict) -> dict[str, float]:
+    """The metric columns of one metrics dict (a run's, or one sequence's): both conventions
+    where recorded, Recall@N from `recall_at_n` (`{"1": .., "5": ..}`), NaN where absent."""
+    rec = m.get("recall_at_100p", {})
+    at_n = m.get("recall_at_n") or {}
+    out = {"recall_paper": _f(rec.get("paper")), "recall_strict": _f(rec.get("strict")),
+           "roc_auc": _f(m.get("roc_auc"))}
+    for key in ("max_f1", "average_precision", "extended_precision"):
+        out[key] = convention_value(m, key, "paper")
+        out[f"{key}_strict"] = convention_value(m, key, "strict")
+    for n in RECALL_NS:
+        out[f"recall_at_{n}"] = _f(at_n.get(str(n), at_n.get(n)) if isinstance(at_n, dict) else None)
+    return out
+
+
 def long_table(runs: list[Result]):
     """One row per run: its row label (as `descriptor`), protocol, seed, dataset, matcher, K, map
     frame and the scalar metrics; `top1_correct` = correct matches / queries with a true match
@@ -197,7 +227,6 @@ def long_table(runs: list[Result]):
     rows = []
     for r in runs:
         m, t = r.metrics, r.timings
-        rec = m.get("recall_at_100p", {})
         n_frames = sum((r.info.get("n_frames") or {}).values()) or np.nan
         n_true = m.get("n_true")
         rows.append({
@@ -208,9 +237,7 @@ def long_table(runs: list[Result]):
             "matching_ms_per_frame": _f(t.get("matching_ms_total")) / n_frames,
             "cut_ms_per_frame": measured_figure(t, "cut_ms_per_frame"),
             "query_describe_ms_per_frame": measured_figure(t, "query_describe_ms_per_frame"),
-            "recall_paper": _f(rec.get("paper")), "recall_strict": _f(rec.get("strict")),
-            "roc_auc": _f(m.get("roc_auc")), "max_f1": _f(m.get("max_f1")),
-            "average_precision": _f(m.get("average_precision")),
+            **metric_columns(m),
             "descriptor_ms_per_frame": measured_figure(t, "descriptor_ms_per_frame"),
             "mapping_ms_per_frame": measured_figure(t, "mapping_ms_per_frame"),
             "matching_ms_total": _f(t.get("matching_ms_total")),
@@ -219,10 +246,21 @@ def long_table(runs: list[Result]):
     return pd.DataFrame(rows)
 
 
+def per_sequence_table(runs: list[Result]):
+    """One row per run and sequence of its `per_sequence` metrics: row label (as `descriptor`),
+    protocol, sequence, seed, dataset and the metric columns (metric_columns)."""
+    import pandas as pd
+
+    rows = [{"descriptor": row_label(r.info), "protocol": r.info["protocol"], "sequence": str(s),
+             "seed": r.info.get("seed", 0), "dataset": dataset_of(r.info), **metric_columns(m)}
+            for r in runs for s, m in (r.per_sequence or {}).items()]
+    return pd.DataFrame(rows)
+
+
 def aggregate(df):
     """Mean, sample std (ddof=1; NaN for one seed) and count over seeds per dataset (when the
-    table has the column) x descriptor x protocol."""
-    keys = [k for k in ("dataset", "descriptor", "protocol") if k in df]
+    table has the column) x descriptor x protocol (x sequence, for per_sequence_table)."""
+    keys = [k for k in ("dataset", "descriptor", "protocol", "sequence") if k in df]
     g = df.groupby(keys, sort=False, dropna=False)[[c for c in METRIC_COLUMNS if c in df]]
     mean = g.mean().add_suffix("_mean")
     std = g.std(ddof=1).add_suffix("_std")

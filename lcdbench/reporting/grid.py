@@ -97,7 +97,11 @@ def pivot(agg, metric: str, scale: float = 1.0, digits: int = 3, rows: list[str]
 
 
 def md_table(headers: list[str], rows: list[list[str]]) -> str:
-    """A GitHub markdown table."""
+    """A GitHub markdown table (registered with the page being built, reporting.pages, which
+    writes it as CSV and LaTeX too)."""
     from tabulate import tabulate
 
-    return tabulate(rows, headers=headers, tablefmt="github", disable_numparse=True)
+    from .pages import register
+
+    text = tabulate(rows, headers=headers, tablefmt="github", disable_numparse=True)
+    return register(text, headers, rows)

@@ -28,6 +28,14 @@ COMPACT_METRICS = (
     ("roc_auc", "ROC AUC", 1, 3),
     ("average_precision", "Average precision", 1, 3),
 )
+#: The metrics of the field beside them in the revisit grid (n/a where runs do not record them).
+FIELD_METRICS = (
+    ("max_f1_strict", "Maximum F1, strict convention", 1, 3),
+    ("average_precision_strict", "Average precision, strict convention", 1, 3),
+    ("extended_precision_strict", "Extended precision, strict convention", 1, 3),
+    ("recall_at_1", "Recall@1, percent", 100, 1),
+    ("recall_at_5", "Recall@5, percent", 100, 1),
+)
 
 
 @dataclass
@@ -74,13 +82,17 @@ def has_cells(agg, label: str, protos: list[str]) -> bool:
 
 
 def metric_tables(agg, rows: list[str], protos: list[str], ours: str, seeds_note: str,
-                  headers: list[str] | None = None, level: str = "###") -> list[str]:
-    """The COMPACT_METRICS tables of `rows` x `protos` (rows without a run there left out)."""
+                  headers: list[str] | None = None, level: str = "###",
+                  metrics: tuple = COMPACT_METRICS) -> list[str]:
+    """The `metrics` tables (COMPACT_METRICS) of `rows` x `protos` (rows without a run there
+    left out)."""
     rows = [r for r in rows if has_cells(agg, r, protos)]
     if not rows or not protos:
         return []
     out = []
-    for metric, title, scale, digits in COMPACT_METRICS:
+    for metric, title, scale, digits in metrics:
+        if f"{metric}_mean" not in agg:
+            continue
         h, body = pivot(agg, metric, scale, digits, rows=rows, protos=protos, headers=headers)
         out += [f"{level} {title}", "", f"{ours}, {seeds_note}.", "", md_table(h, body), ""]
     return out
@@ -117,7 +129,8 @@ def revisit_section(agg, lay: Layout, protocols: dict[str, Protocol], ours: str,
     return ["## Revisit grid", "",
             "Queries are matched to earlier frames outside the exclusion window; a query has a true loop when an "
             f"earlier frame lies within d_thresh of it ({desc}).", "",
-            *metric_tables(agg, rows, lay.revisit_protos, ours, seeds_note)]
+            *metric_tables(agg, rows, lay.revisit_protos, ours, seeds_note,
+                           metrics=COMPACT_METRICS + FIELD_METRICS)]
 
 
 def robustness_section(agg, lay: Layout, sweep_figs: dict[str, tuple[str, str]], ours: str,

@@ -89,10 +89,13 @@ def _style(label: str, colours: dict[str, tuple]) -> dict:
 
 def sweep_figure(curves, sweep: Sweep, labels: list[str], out_dir: Path, simulated: bool) -> list[tuple[str, str]]:
     """One figure per sweep (PNG for the report, PDF beside it for a paper): a column per
-    metric of SWEEP_METRICS, a row per matcher, one line per row label with a shaded mean ± std
-    band over seeds, the upper bound as a black dashed line, one legend below."""
+    metric of SWEEP_METRICS, a row of panels per matcher and descriptor family (at most 8 lines
+    a panel, figures.family_chunks), one line per row label with a shaded mean ± std band over
+    seeds, a legend beside each row of panels. The single-frame ceiling (the upper bound's
+    strict recall) is drawn only in the strict-recall column, as a hatched band above it:
+    it bounds single-frame matchers only, a sequence matcher may pass it."""
     from .collect import ORACLE_LABEL
-    from .figures import _pyplot
+    from .figures import _META, _pyplot, family_chunks
 
     plt = _pyplot()
     matchers = list(dict.fromkeys(lb.partition(" · ")[2] for lb in labels if lb != ORACLE_LABEL)) or [""]
@@ -100,18 +103,20 @@ def sweep_figure(curves, sweep: Sweep, labels: list[str], out_dir: Path, simulat
     cmap = plt.get_cmap("tab10")
     colours = {b: cmap(i % 10) for i, b in enumerate(bases)}
     xs = sorted(sweep.amplitudes.values())
+    present = set(curves["descriptor"])
+    panel_rows = [(m, fam, chunk) for m in matchers
+                  for fam, chunk in family_chunks([lb for lb in labels if lb.partition(" · ")[2] == m
+                                                   and lb in present])] or [("", "", [])]
+    bound = curves[curves["descriptor"] == ORACLE_LABEL]
     with plt.rc_context({"font.size": 9, "axes.titlesize": 9, "axes.labelsize": 9, "legend.fontsize": 8}):
-        fig, axes = plt.subplots(len(matchers), len(SWEEP_METRICS), figsize=(3.3 * len(SWEEP_METRICS),
-                                 2.7 * len(matchers) + 0.9), dpi=150, squeeze=False, sharex=True, sharey=True)
-        handles: dict[str, object] = {}
-        for i, m in enumerate(matchers):
-            rows = [lb for lb in labels if lb.partition(" · ")[2] == m or lb == ORACLE_LABEL]
+        fig, axes = plt.subplots(len(panel_rows), len(SWEEP_METRICS), figsize=(3.0 * len(SWEEP_METRICS) + 2.4,
+                                 2.5 * len(panel_rows) + 0.7), dpi=110, squeeze=False, sharex=True, sharey=True)
+        for i, (m, fam, rows) in enumerate(panel_rows):
+            handles: dict[str, object] = {}
             for j, (col, name) in enumerate(SWEEP_METRICS):
                 ax = axes[i][j]
                 for lb in rows:
                     c = curves[curves["descriptor"] == lb]
-                    if c.empty:
-                        continue
                     x = c["amplitude"].to_numpy()
                     y = c[f"{col}_mean"].to_numpy(dtype=float)
                     sd = np.nan_to_num(c[f"{col}_std"].to_numpy(dtype=float))
@@ -121,28 +126,34 @@ def sweep_figure(curves, sweep: Sweep, labels: list[str], out_dir: Path, simulat
                         # every metric here lies in [0, 1]; the band is drawn inside it
                         ax.fill_between(x, np.clip(y - sd, 0, 1), np.clip(y + sd, 0, 1), color=st["color"],
                                         alpha=0.15, lw=0)
-                    handles.setdefault(lb if lb == ORACLE_LABEL else lb.partition(" · ")[0], line)
+                    handles.setdefault(lb.partition(" · ")[0], line)
+                if col == "recall_strict" and not bound.empty:
+                    bx = bound["amplitude"].to_numpy()
+                    by = bound["recall_strict_mean"].to_numpy(dtype=float)
+                    band = ax.fill_between(bx, by, 1.02, facecolor="none", edgecolor="0.35", hatch="///", lw=0.6)
+                    ax.plot(bx, by, color="0.25", lw=1.0)
+                    handles.setdefault("beyond the single-frame ceiling\n(bounds single-frame matchers only)", band)
                 ax.set_ylim(-0.02, 1.02)
                 ax.set_xticks(xs, [f"{x:g}" for x in xs], fontsize=8)
                 ax.grid(alpha=0.3)
                 if i == 0:
                     ax.set_title(name)
                 if j == 0:
-                    ax.set_ylabel(f"matcher: {m}" if m else name)
-                if i == len(matchers) - 1:
+                    ax.set_ylabel(f"{m}: {fam}" if m else name, fontsize=8)
+                if i == len(panel_rows) - 1:
                     ax.set_xlabel(sweep.axis_label)
+            axes[i][-1].legend(list(handles.values()), list(handles), loc="upper left", bbox_to_anchor=(1.02, 1.0),
+                               frameon=False, fontsize=7)
         title = f"{sweep.family.name}: {sweep.fixed_text()}; mean ± std over noise seeds"
         fig.suptitle(title + (" (SIMULATED)" if simulated else ""), fontsize=10)
-        fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=min(5, max(1, len(handles))),
-                   frameon=False, bbox_to_anchor=(0.5, 0.0))
-        n_leg_rows = int(np.ceil(len(handles) / min(5, max(1, len(handles)))))
-        fig.tight_layout(rect=(0, min(0.45, 0.03 * n_leg_rows + 0.03), 1, 0.95))
+        fig.tight_layout()
         stem = f"robustness_{sweep.family.name}"
-        fig.savefig(out_dir / f"{stem}.png")
-        fig.savefig(out_dir / f"{stem}.pdf")
+        fig.savefig(out_dir / f"{stem}.png", metadata=_META)
+        fig.savefig(out_dir / f"{stem}.pdf", metadata={"Creator": None, "Producer": None, "CreationDate": None})
         plt.close(fig)
     caption = (f"Robustness under `{sweep.family.name}` ({sweep.fixed_text()}): ROC AUC, AP and strict recall at "
-               f"100% precision against the {sweep.axis_label}, one row of panels per matcher; solid K = 1, dashed "
-               "rotation search, squares world frame, dotted untrained, black dashed the upper bound (true poses); "
+               f"100% precision against the {sweep.axis_label}, one row of panels per matcher and descriptor family; "
+               "solid K = 1, dashed rotation search, squares world frame, dotted untrained; hatched: beyond the "
+               "single-frame ceiling (the upper bound from true poses), which bounds single-frame matchers only; "
                f"bands ± std over seeds (vector version: `{stem}.pdf`)")
     return [(caption, f"{stem}.png")]

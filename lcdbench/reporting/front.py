@@ -1,0 +1,123 @@
+"""Page one's tables: the paper's Table I and Table III side by side with ours, and the revisit
+summary of every descriptor and peer. Every cell is the mean over the seeds of the runs it
+names (row label and protocol); the appendix pages hold the spread and the seed counts."""
+
+from __future__ import annotations
+
+import math
+import statistics
+
+from .. import paper_reference
+from ..protocol import PAPER_PROTOCOLS
+from ..result import Result
+from .collect import ORACLE_LABEL, descriptor_label
+from .grid import cell, label_parts, md_table
+
+#: The matchers of Table I side by side: the paper's (like for like) and single-frame nearest.
+TABLE1_MATCHERS = ("seqslam", "nearest")
+#: The revisit summary's columns: aggregated column, title, scale, digits.
+REVISIT_COLUMNS = (
+    ("recall_strict", "R@100P strict, %", 100, 1),
+    ("max_f1_strict", "max F1 strict", 1, 3),
+    ("recall_at_1", "Recall@1, %", 100, 1),
+    ("extended_precision_strict", "EP strict", 1, 3),
+)
+
+
+def _mean(agg_idx: dict, row: str, proto: str, col: str, scale: float, digits: int) -> str:
+    r = agg_idx.get((row, proto))
+    if r is None:
+        return "—"
+    v = getattr(r, f"{col}_mean", math.nan)
+    return "n/a" if v is None or not math.isfinite(v) else f"{scale * v:.{digits}f}"
+
+
+def plain_bases(labels: list[str]) -> list[str]:
+    """Base descriptors with a plain row (trained, K = 1, heading frame, no parameters) under
+    the paper's matcher or nearest, in table order."""
+    out = []
+    for lb in labels:
+        p = label_parts(lb)
+        if (p["matcher"] in TABLE1_MATCHERS and not p["untrained"] and p["k"] == 1 and not p["frame"]
+                and p["rest"] == p["base"]):
+            out.append(p["base"])
+    return list(dict.fromkeys(out))
+
+
+def table1_side_by_side(agg, labels: list[str], main_protos: list[str], ours: str) -> list[str]:
+    """Table I: per descriptor and paper protocol, the paper's recall at 100% precision beside
+    ours under `seqslam` (the paper's matcher) and under `nearest` (paper convention, percent)."""
+    protos = [p for p in PAPER_PROTOCOLS if p in main_protos]
+    bases = plain_bases(labels)
+    if not protos or not bases:
+        return []
+    idx = {(r.descriptor, r.protocol): r for r in agg.itertuples()}
+    rows = []
+    for b in bases:
+        paper = paper_reference.RECALL_AT_100P.get(b, {})
+        row = [b]
+        for p in protos:
+            ref = f"{100 * paper[p]:.1f}" if p in paper else "—"
+            row.append(" / ".join([ref, *(_mean(idx, f"{b} · {m}", p, "recall_paper", 100, 1) for m in TABLE1_MATCHERS)]))
+        rows.append(row)
+    return ["## Table I side by side", "",
+            "Recall at 100% precision, paper convention, percent. Each cell: **the paper's value / ours under "
+            "`seqslam` / ours under `nearest`**. The paper ran SeqSLAM for every method, so the middle figure is "
+            f"the like-for-like comparison. Paper: {paper_reference.SOURCE}; {ours}: the mean over the noise "
+            "seeds (± std and seed counts: appendix, paper grid); `—` not run (or not in the paper).", "",
+            md_table(["descriptor", *(f"{p}: paper / seqslam / nearest" for p in protos)], rows), ""]
+
+
+def table3_side_by_side(runs: list[Result], ours: str) -> list[str]:
+    """Table III: one describe time per network and setting (hardware, batch, threads; the
+    median over every protocol and seed of its plain runs) beside the paper's (the median of
+    its six per-protocol figures)."""
+    from .timings import timing_rows
+
+    plain = [r for r in runs if not r.info.get("upper_bound") and descriptor_label(r.info) == r.info["descriptor"]]
+    if not plain:
+        return []
+    rows = []
+    for row in timing_rows(plain):
+        net, cpu, batch, threads, n = row[:5]
+        describe = row[5 + 3]
+        ref = paper_reference.INFERENCE_MS.get(net)
+        paper = (f"{statistics.median(ref.values()):.1f} ({min(ref.values()):.1f}–{max(ref.values()):.1f})"
+                 if ref else "—")
+        rows.append([net, cpu, batch, threads, n, describe, paper])
+    return ["## Table III side by side", "",
+            "Feature inference, ms per frame: ours on the stated CPU, batch (frames per forward pass) and threads, "
+            "the median (range) over every protocol and seed of the network's runs (the work per frame does not "
+            f"depend on the protocol) — {ours}; the paper's on a Titan X GPU, batch and threads not stated, the "
+            "median (range) of its six per-protocol figures. Every stage: appendix, timings.", "",
+            md_table(["network", "ours: CPU", "batch", "threads", "runs", "ours: describe, ms",
+                      "paper: Titan X, ms"], rows), ""] + (
+        ["† ‡ and `not recorded`: old runs or partly cached stages, explained on the timings page.", ""]
+        if any(m in c for row in rows for c in row for m in ("†", "‡", "not recorded")) else [])
+
+
+def revisit_summary(agg, labels: list[str], revisit_protos: list[str], ours: str) -> list[str]:
+    """The revisit table: every plain row and the upper bound under the main revisit protocol
+    (`revisit`, else the first): strict R@100P, strict max F1, Recall@1, strict EP."""
+    if not revisit_protos:
+        return []
+    proto = "revisit" if "revisit" in revisit_protos else revisit_protos[0]
+    idx = {(r.descriptor, r.protocol): r for r in agg.itertuples()}
+    rows = []
+    for lb in [*labels, ORACLE_LABEL]:
+        r = idx.get((lb, proto))
+        if r is None:
+            continue
+        rows.append([f"**{lb}**" if lb == ORACLE_LABEL else lb,
+                     *(cell(getattr(r, f"{c}_mean", math.nan), getattr(r, f"{c}_std", math.nan), r.n_seeds, s, d)
+                       for c, _, s, d in REVISIT_COLUMNS)])
+    if not rows:
+        return []
+    return [f"## Revisits (`{proto}`)", "",
+            "Every descriptor and peer on its own loops (queries against earlier frames outside the exclusion "
+            "window), strict convention (a query with a true loop that is not accepted correctly is a false "
+            "negative): recall at 100% precision, maximum F1, Recall@1 and extended precision (the mean of the "
+            f"precision at minimum recall and the recall at 100% precision) — {ours}, mean ± std over seeds; "
+            "`n/a` where the runs do not record the metric. Every revisit protocol and the paper convention: "
+            "appendix, revisits.", "",
+            md_table(["descriptor · matcher", *(t for _, t, _, _ in REVISIT_COLUMNS)], rows), ""]
