@@ -36,6 +36,14 @@ class Descriptor(ABC):
     `rotation_distance` reduces the K distance matrices, by default to their minimum (a
     descriptor may override `_rotation_distance`). A descriptor invariant to rotations about z
     by construction sets `rotation_invariant = True` and the search is skipped for it.
+
+    A whole loop-closure system (its own database, matching and verification, e.g. MapClosures)
+    is no feature vector with a distance: it sets `own_matcher = True` and implements
+    `_match_maps` (and a `_describe` that raises). The engine then hands it the maps of the
+    queries and of the references, with the candidates the protocol allows, and scores the
+    per-query matches it returns; the run's matcher is not used, and result.json says so
+    (`matched_by`: the descriptor and the matcher it replaced). Libraries whose version
+    determines such a system's output go in `versions()` (recorded in result.json `versions`).
     """
 
     name: ClassVar[str] = ""
@@ -44,6 +52,8 @@ class Descriptor(ABC):
     param_docs: ClassVar[dict[str, str]] = {}
     map_spec: ClassVar[MapSpec] = MapSpec()
     rotation_invariant: ClassVar[bool] = False
+    #: A descriptor that is its own matcher (see `match_maps`).
+    own_matcher: ClassVar[bool] = False
 
     def __init__(self, conf: dict[str, Any] | None = None) -> None:
         conf = dict(conf or {})
@@ -141,6 +151,43 @@ class Descriptor(ABC):
         if d.shape != want or arg.shape != want or arg.dtype.kind not in "iu":
             raise LcdError(f"descriptor {self.name!r} rotation distance has shapes {d.shape}, {arg.shape} ({arg.dtype})")
         return d, arg
+
+    def _match_maps(self, query: MapBatch, ref: MapBatch | None,
+                    allowed: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """An own matcher's per-query best reference (n_query,) int (-1: no candidate at all)
+        and score (n_query,) float, higher = more confident; see `match_maps`."""
+        raise PluginError(f"descriptor {self.name!r} sets own_matcher but implements no _match_maps")
+
+    def match_maps(self, query: MapBatch, ref: MapBatch | None, allowed: np.ndarray | None) -> Any:
+        """Matches (lcdbench.matcher.Matches) of an own matcher: `query` the queries' maps,
+        `ref` the references' (None: the queries are the references, one sequence in frame order,
+        as in a revisit protocol), `allowed` (n_query, n_ref) bool, the references each query may
+        match (None: all). Validated: a match the protocol does not allow is an error."""
+        from .matcher import Matches
+
+        for key in self.inputs:
+            if getattr(query, key) is None or (ref is not None and getattr(ref, key) is None):
+                raise ConfigError(f"descriptor {self.name!r} needs input {key!r}, absent from the maps")
+        nq = len(query)
+        nr = nq if ref is None else len(ref)
+        pred, score = _guarded(self.name, "match_maps", self._match_maps, query, ref, allowed)
+        pred, score = np.asarray(pred), np.asarray(score, np.float64)
+        if pred.shape != (nq,) or score.shape != (nq,) or pred.dtype.kind not in "iu":
+            raise LcdError(f"descriptor {self.name!r} match_maps returned shapes {pred.shape}, {score.shape} "
+                           f"({pred.dtype}) for {nq} queries")
+        pred = pred.astype(np.int64)
+        if ((pred < -1) | (pred >= nr)).any() or not np.isfinite(score).all():
+            raise LcdError(f"descriptor {self.name!r} match_maps returned references outside 0..{nr - 1} "
+                           "or non-finite scores")
+        if allowed is not None:
+            hit = pred >= 0
+            if not np.asarray(allowed, bool)[np.flatnonzero(hit), pred[hit]].all():
+                raise LcdError(f"descriptor {self.name!r} matched a reference the protocol does not allow")
+        return Matches(pred, score)
+
+    def versions(self) -> dict[str, str]:
+        """Versions of the libraries that determine this descriptor's output (result.json)."""
+        return {}
 
     def param_hash(self) -> str:
         """Digest of name, conf and map spec: what determines the features (plus weights)."""

@@ -123,6 +123,9 @@ class SequenceDistances:
     mapping_wall_s: float = float("nan")
     #: Where the queries' `scan` input came from (view_scans.SCAN_SOURCES; None: no scan input).
     query_scan: str | None = None
+    #: A descriptor that is its own matcher: its Matches (the run's matcher is not used; `dist`
+    #: is empty, `describe_s` is the whole system's time).
+    own_matches: Any = None
 
 
 def _feature_metas(seq: Sequence, descriptor: Descriptor, viewpoints: dict[str, np.ndarray],
@@ -280,6 +283,9 @@ def sequence_distances(
     sets_in_pass = int(max([int(m.timing.get("sets_in_pass", 0) or 0) for m in sets.values()] or [0]))
     dropped = int(max([int(m.timing.get("dropped_points", 0) or 0) for m in sets.values()] or [0]))
 
+    if descriptor.own_matcher:
+        return _own_matches(seq, protocol, descriptor, sets, viewpoints, xy_yaw, mapper_conf, timing=(
+            scan_s, sets_in_pass, mapping_s, from_cache, dropped, cut_s, compile_s, cache_fill, mapping_wall_s))
     timed = TimedSequence(seq)
     sensor_at = {k: viewpoints["query"] for k in qkeys} if "query" in viewpoints and "scan" in descriptor.inputs else {}
     query_scan = None
@@ -327,6 +333,35 @@ def sequence_distances(
     )
 
 
+def _own_matches(seq: Sequence, protocol: Protocol, descriptor: Descriptor, sets: dict[str, Any],
+                 viewpoints: dict[str, np.ndarray], xy_yaw: np.ndarray, mapper_conf: dict[str, Any] | None,
+                 timing: tuple) -> SequenceDistances:
+    """sequence_distances for a descriptor that is its own matcher: its matches of the query
+    maps against the reference maps (viewpoint protocols) or of the sequence's maps in frame
+    order (revisit), within the candidates the protocol allows."""
+    from .mapping.build import mapper_conf_for
+
+    if "scan" in descriptor.inputs or not sets:
+        raise ConfigError(f"descriptor {descriptor.name!r} is its own matcher: only map inputs are supported")
+    scan_s, sets_in_pass, mapping_s, from_cache, dropped, cut_s, compile_s, cache_fill, mapping_wall_s = timing
+    res = mapper_conf_for(descriptor.map_spec, mapper_conf)["resolution_m"]
+    n = len(seq)
+    noisy = "query" in viewpoints
+    query = sets["query" if noisy else "ref"].batch(descriptor.inputs, descriptor.map_spec, res)
+    ref = sets["ref"].batch(descriptor.inputs, descriptor.map_spec, res) if protocol.mode == "viewpoint" else None
+    allowed = protocol.candidates(n)
+    t0 = time.perf_counter()
+    matches = descriptor.match_maps(query, ref, allowed)
+    describe_s = time.perf_counter() - t0
+    query_vp = viewpoints.get("query", xy_yaw)
+    geometry = MatchGeometry(xy_yaw[:, :2], query_vp[:, :2], protocol.d_thresh_m)
+    return SequenceDistances(
+        seq.id, n, xy_yaw, query_vp, np.zeros((0, 0), np.float32), allowed, geometry, scan_s, sets_in_pass,
+        mapping_s, describe_s, n + (n if ref is not None else 0), 0.0, from_cache, dropped, 1, None, cut_s,
+        describe_s, None, False, compile_s, cache_fill, mapping_wall_s, None, matches,
+    )
+
+
 #: The label of the run in progress (a bench cell's), prefixed to its warnings.
 _RUN_LABEL: contextvars.ContextVar[str] = contextvars.ContextVar("lcdbench_run_label", default="")
 
@@ -370,6 +405,8 @@ def match_sequence(sd: SequenceDistances, protocol: Protocol, matcher: Any,
     """Per-query arrays of one sequence under one matcher, and the matching wall time; with
     `sd.stream` by the streaming path (its query blocks on `executor`, e.g. dask, when given)."""
     t0 = time.perf_counter()
+    if sd.own_matches is not None:
+        return query_arrays(sd, protocol, sd.own_matches), 0.0
     if sd.stream is not None:
         from .matchers.streaming import stream_match
 
@@ -412,7 +449,7 @@ def _has_candidate(sd: SequenceDistances, protocol: Protocol) -> np.ndarray:
     """Per query, whether any reference is a candidate (the candidate mask's rows; without one,
     the protocol's revisit exclusion: query q has the candidates r < q - exclusion)."""
     if sd.allowed is not None:
-        return np.asarray(sd.allowed, dtype=bool).any(axis=1)
+        return np.asarray(sd.allowed, dtype=bool).all(axis=1)
     exclusion = protocol.exclusion
     n = sd.n_frames
     return np.ones(n, bool) if exclusion is None else np.arange(n) > exclusion
@@ -472,10 +509,11 @@ def _run_sequence(seq: Sequence, resolved: ResolvedRun, descriptor: Descriptor, 
                             stream=streams(matcher, len(seq)))
     compile_s = dict(sd.compile_s)
     warm_up = getattr(matcher, "warm_up", None)
-    if callable(warm_up):
+    if callable(warm_up) and sd.own_matches is None:
         compile_s["matching"] = float(warm_up() or 0.0)
     arrays, matching_s = match_sequence(sd, config.protocol, matcher)
-    check_window(sd.seq_id, sd.n_frames, matcher)
+    if sd.own_matches is None:
+        check_window(sd.seq_id, sd.n_frames, matcher)
     metrics = sequence_metrics(f"sequence {sd.seq_id}", config.protocol, arrays)
     return _SequenceOutcome(
         arrays, metrics, sd.n_frames, sd.scan_s, sd.sets_in_pass, sd.mapping_s, sd.describe_s, sd.n_described,
@@ -639,8 +677,22 @@ def run(config: RunConfig, out_dir: str | Path | None = None, command: str | Non
         matcher_resolved={s: o.matcher_resolved for s, o in outcomes.items() if o.matcher_resolved},
         rotations=resolved.rotations, rotations_requested=config.rotations, map_frame=resolved.map_frame,
         **({"dataset_notes": notes} if notes else {}),
-        **_query_scans(outcomes),
+        **_query_scans(outcomes), **_own_matcher_fields(descriptor, config.matcher),
     )
+
+
+def _own_matcher_fields(descriptor: Descriptor, matcher: str) -> dict[str, Any]:
+    """result.json's `matched_by` (a descriptor that is its own matcher, and the matcher it
+    replaced) and `versions` with the descriptor's libraries added."""
+    out: dict[str, Any] = {}
+    if descriptor.own_matcher:
+        out["matched_by"] = {"descriptor": descriptor.name, "replaces_matcher": matcher}
+    extra = descriptor.versions()
+    if extra:
+        from .result import versions
+
+        out["versions"] = {**versions(), **extra}
+    return out
 
 
 def _query_scans(outcomes: dict[str, _SequenceOutcome]) -> dict[str, Any]:
