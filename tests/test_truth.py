@@ -12,10 +12,8 @@ from click.testing import CliRunner
 
 from lcdbench.errors import ConfigError
 from lcdbench.protocol import Protocol, load_protocol, parse_protocol_name
-from lcdbench.truth.ground_truth import TruthRule, build
-from lcdbench.truth.overlap import KITTI_HDL64E, beam_model_of, cached_pair_overlaps, pair_overlaps, range_image
+from lcdbench.truth.overlap import KITTI_HDL64E, beam_model_of, pair_overlaps, range_image
 from lcdbench.truth.pairs_csv import read_pairs_csv
-from lcdbench.truth.rules import Exclusion
 
 
 def _poses(xyz: np.ndarray, yaw: np.ndarray | None = None) -> np.ndarray:
@@ -147,7 +145,7 @@ def test_overlap_of_a_scan_with_itself_is_one_and_with_a_disjoint_place_zero() -
 
 def test_overlap_moves_the_reference_by_the_relative_true_pose() -> None:
     world = _world()
-    poses = _poses(np.array([[0.0, 0.0, 0.0], [6.0, -3.0, 0.0]]), np.array([0.0, 2.5]))
+    poses = _poses(np.array([[-4.0, 2.0, 0.3], [6.0, -3.0, 0.0]]), np.array([0.7, 2.5]))  # neither is the identity
     scans = [_scan(world, poses[0]), _scan(world, poses[1])]
     right = pair_overlaps(scans.__getitem__, poses, np.array([[0, 1], [1, 0]]), KITTI_HDL64E, 1.0)
     assert (right > 0.6).all()
@@ -191,26 +189,25 @@ class _FakeSeq:
 def test_overlap_protocol_scores_its_pairs_and_caches_the_overlaps(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setenv("LCDBENCH_CACHE", str(tmp_path))
     seq = _FakeSeq()
-    p = Protocol("ov", mode="revisit", truth="overlap", overlap_threshold=0.5, overlap_radius_m=4.5,
+    # independently: the candidate pairs (within 4.5 m, more than 10 frames apart) and their overlaps
+    cand = np.array([(q, r) for q in range(len(seq)) for r in range(q - 10)
+                     if np.linalg.norm(seq.poses[q, :2, 3] - seq.poses[r, :2, 3]) <= 4.5], np.int64)
+    ov = pair_overlaps(seq.points, seq.poses, cand, KITTI_HDL64E, 1.0)
+    thr = float(np.median(ov))  # half the candidates are loops: the threshold matters
+    p = Protocol("ov", mode="revisit", truth="overlap", overlap_threshold=thr, overlap_radius_m=4.5,
                  exclusion_frames=10)
     gt = p.ground_truth(seq)
-    assert len(gt.pairs) and (gt.overlap >= 0.5).all() and (gt.distance_m <= 4.5).all()
-    assert (gt.pairs[:, 0] - gt.pairs[:, 1] > 10).all()
+    assert gt.pairs.tolist() == cand[ov >= thr].tolist() and 0 < len(gt.pairs) < len(cand)
     assert list((tmp_path / "truth").glob("overlap-*.npz"))
     reads = seq.reads
     again = p.ground_truth(seq)
     assert seq.reads == reads and np.array_equal(again.pairs, gt.pairs)
-    # correct = a loop pair (not merely near); every pair's reference is correct for its query
-    q, r = gt.pairs[0]
+    # correct = a loop pair, not merely a near candidate
     pred = np.full(len(seq), -1)
-    pred[q] = r
-    assert gt.is_correct(pred)[q]
-    pred[q] = r - 1 if not ((gt.pairs[:, 0] == q) & (gt.pairs[:, 1] == r - 1)).any() else r
-    assert gt.is_correct(pred)[q] == ((gt.pairs[:, 0] == q) & (gt.pairs[:, 1] == pred[q])).any()
-    # the overlaps are those of the candidate pairs within the radius, as pair_overlaps gives them
-    rule = TruthRule("overlap", 4.5, 2, Exclusion(10), 0.5, 1.0)
-    direct = build(rule, seq.poses, seq.times, lambda pairs: pair_overlaps(seq.points, seq.poses, pairs, KITTI_HDL64E, 1.0))
-    assert np.array_equal(direct.pairs, gt.pairs)
+    loop, near = cand[ov >= thr][0], cand[ov < thr][0]
+    pred[loop[0]], pred[near[0]] = loop[1], near[1]
+    correct = gt.is_correct(pred)
+    assert correct[loop[0]] and not correct[near[0]] and correct.sum() == 1
 
 
 def test_beam_models() -> None:
@@ -313,10 +310,11 @@ def test_counts_name_reverse_loops_and_their_offsets() -> None:
     xyz = np.zeros((120, 3))
     xyz[:, 0] = 100.0 * np.arange(120)
     xyz[100], xyz[110] = xyz[10] + [0.0, 2.0, 0.0], xyz[20] + [0.0, 1.0, 0.0]  # 2 m and 1 m across
+    xyz[30] = xyz[20] + [0.0, 3.0, 0.0]  # a second, farther partner of frame 110 (2 m from it)
     yaw = np.zeros(120)
     yaw[100] = np.pi  # frame 100 passes frame 10 the other way; frame 110 passes frame 20 the same way
     c = truth_counts("x", load_protocol("revisit").ground_truth_of(_poses(xyz, yaw)), _poses(xyz, yaw))
-    assert (c.loop_frames, c.loop_pairs, c.reverse_pair_share) == (2, 2, 0.5)
+    assert (c.loop_frames, c.loop_pairs, c.reverse_pair_share) == (2, 3, pytest.approx(1 / 3))
     assert c.geometry.opposite_share == 0.5
     assert c.geometry.planar_median_m == pytest.approx(1.5)
     assert c.geometry.heading_median_deg == pytest.approx(0.0)
