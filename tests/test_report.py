@@ -35,7 +35,7 @@ def test_golden_markdown(tmp_path: Path) -> None:
             (GOLDEN_PAGES / name).write_text(page)
     assert text == GOLDEN_MD.read_text()
     assert pages == {p.name: p.read_text() for p in sorted(GOLDEN_PAGES.glob("*.md"))}
-    for png in ("pr_T1_R1_seqslam.png", "pr_T10_R1.5_seqslam.png", "heatmap_auc_ap.png"):
+    for png in ("pr_T1_R1.png", "pr_T10_R1.5.png", "heatmap_auc_ap.png"):
         assert (tmp_path / png).stat().st_size > 1000
         assert f"]({png})" in text or f"](../{png})" in pages["figures.md"]
     assert "](heatmap_auc_ap.png)" in text

@@ -7,7 +7,8 @@ draw that the metrics do not hold (every list in query order, sequence by sequen
 
 - `pr`: precision at the fixed recall levels RECALL_LEVELS (0, 0.01, ..., 1), per convention
   (`paper`, `strict`; lcdbench.metrics): the interpolated precision, the largest precision at
-  any threshold whose recall is at least the level; null where no threshold reaches it.
+  any threshold (a distinct score) whose recall is at least the level; null where no threshold
+  reaches it.
 - `trajectory` (revisit protocols only): per sequence the queries' true positions `x`, `y` in
   decimetres (integers) and `code`, one letter a query at the run's strict max-F1 threshold:
   `T` accepted and correct, `F` accepted and wrong, `M` a true loop not accepted, `n` none.
@@ -76,6 +77,7 @@ def sampled_precision(score: np.ndarray, correct: np.ndarray, has_true: np.ndarr
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         precision, recall, _ = pr_curve(score, correct, has_true, convention)
+    precision, recall = precision[:-1], recall[:-1]  # scikit-learn's end point (1, 0) is no threshold
     out: list[float | None] = []
     ok = np.isfinite(recall)
     for level in RECALL_LEVELS:

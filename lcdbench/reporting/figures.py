@@ -100,9 +100,9 @@ def _by_label(runs: list[Result], protocol: str) -> dict[str, list[Result]]:
 
 
 def pr_figures(runs: list[Result], out_dir: Path, simulated: bool, protocols: list[str]) -> list[tuple[str, str]]:
-    """Per protocol and matcher one PNG: rows the two conventions, columns the descriptor
-    families, the upper bound in black in every panel; precision at fixed recall levels, the
-    mean over seeds."""
+    """Per protocol one PNG: a row of panels per matcher and convention, a column per
+    descriptor family, the upper bound in black in every panel; precision at fixed recall
+    levels, the mean over seeds; the legend under each column."""
     from .collect import ORACLE_LABEL
     from .compact import RECALL_LEVELS
 
@@ -111,34 +111,40 @@ def pr_figures(runs: list[Result], out_dir: Path, simulated: bool, protocols: li
     x = np.array(RECALL_LEVELS)
     for p in order_protocols([r.info["protocol"] for r in runs if r.info["protocol"] in protocols]):
         by = _by_label(runs, p)
-        matchers = list(dict.fromkeys(lb.partition(" · ")[2] for lb in order_rows(list(by)) if lb != ORACLE_LABEL))
-        for m in matchers:
-            chunks = family_chunks([lb for lb in by if lb.partition(" · ")[2] == m])
-            fig, axes = plt.subplots(2, len(chunks), figsize=(3.6 * len(chunks), 6.6 + 0.25 * MAX_SERIES),
-                                     dpi=_DPI, squeeze=False, sharex=True, sharey=True)
-            for j, (fam, labels) in enumerate(chunks):
-                for i, conv in enumerate(("paper", "strict")):
-                    ax = axes[i][j]
-                    for k, lb in enumerate(labels + ([ORACLE_LABEL] if ORACLE_LABEL in by else [])):
-                        y = _mean_curve(by[lb], conv)
-                        if y is not None:
-                            ax.plot(x, y, label=lb.partition(" · ")[0] if lb != ORACLE_LABEL else "upper bound (oracle)",
-                                    **_style(lb, k))
-                    ax.set(xlim=(0, 1), ylim=(0, 1.02))
-                    ax.grid(alpha=0.3)
-                    ax.set_title(f"{fam}, {conv} convention", fontsize=9)
-                    if j == 0:
-                        ax.set_ylabel("precision")
-                    if i == 1:
-                        ax.set_xlabel(f"recall ({conv})")
-                axes[1][j].legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=8, frameon=False, ncol=1)
-            fig.suptitle(f"PR curves under {p}, matcher {m}" + (" (SIMULATED)" if simulated else ""), fontsize=10)
-            fig.tight_layout()
-            name = _save(fig, out_dir, f"pr_{p}_{m.split(' ')[0]}.png")
-            plt.close(fig)
-            made.append((f"PR curves under {p}, matcher `{m}`: top the paper convention, bottom the strict one; "
-                         "interpolated precision at fixed recall levels, mean over seeds; dashed untrained, dotted "
-                         "rotation search, black the upper bound from true poses", name))
+        labels = [lb for lb in order_rows(list(by)) if lb != ORACLE_LABEL]
+        matchers = list(dict.fromkeys(lb.partition(" · ")[2] for lb in labels))
+        fams = list(dict.fromkeys(f for f, _ in family_chunks(labels)))
+        panel_rows = [(m, conv) for m in matchers for conv in ("paper", "strict")]
+        fig, axes = plt.subplots(len(panel_rows), len(fams), figsize=(3.6 * len(fams), 2.7 * len(panel_rows) + 1.8),
+                                 dpi=_DPI, squeeze=False, sharex=True, sharey=True)
+        for j, fam in enumerate(fams):
+            for i, (m, conv) in enumerate(panel_rows):
+                ax = axes[i][j]
+                mine = [lb for f, chunk in family_chunks([lb for lb in labels if lb.partition(" · ")[2] == m])
+                        if f == fam for lb in chunk]
+                for k, lb in enumerate(mine + ([ORACLE_LABEL] if ORACLE_LABEL in by else [])):
+                    y = _mean_curve(by[lb], conv)
+                    if y is not None:
+                        ax.plot(x, y, label=lb.partition(" · ")[0] if lb != ORACLE_LABEL else "upper bound (oracle)",
+                                **_style(lb, k))
+                ax.set(xlim=(0, 1), ylim=(0, 1.02))
+                ax.grid(alpha=0.3)
+                ax.set_title(f"{fam}: {m}, {conv} convention", fontsize=9)
+                if j == 0:
+                    ax.set_ylabel("precision")
+                if i == len(panel_rows) - 1:
+                    ax.set_xlabel("recall")
+            handles, texts = axes[-2][j].get_legend_handles_labels()
+            axes[-1][j].legend(handles, texts, loc="upper center", bbox_to_anchor=(0.5, -0.22), fontsize=8,
+                               frameon=False)
+        fig.suptitle(f"PR curves under {p}" + (" (SIMULATED)" if simulated else ""), fontsize=10)
+        fig.tight_layout()
+        name = _save(fig, out_dir, f"pr_{p}.png")
+        plt.close(fig)
+        made.append((f"PR curves under {p}: a row of panels per matcher and convention (paper: a false negative is a "
+                     "correct match rejected; strict: any query with a true match not accepted correctly), a column "
+                     "per descriptor family; interpolated precision at fixed recall levels, mean over seeds; dashed "
+                     "untrained, dotted rotation search, black the upper bound from true poses", name))
     return made
 
 
@@ -205,11 +211,10 @@ def recall_at_n_figures(agg, protos: list[str], out_dir: Path, simulated: bool) 
                     for lb in chunk:
                         if f != fam or lb.partition(" · ")[2] != m:
                             continue
-                        ax.plot(RECALL_NS, idx.loc[lb, cols].to_numpy(dtype=float), marker="o", ms=3,
+                        ax.plot(range(len(RECALL_NS)), idx.loc[lb, cols].to_numpy(dtype=float), marker="o", ms=3,
                                 label=lb.partition(" · ")[0], **_style(lb, k))
                         k += 1
-                ax.set_xscale("log")
-                ax.set_xticks(RECALL_NS, [str(n) for n in RECALL_NS])
+                ax.set_xticks(range(len(RECALL_NS)), [str(n) for n in RECALL_NS])
                 ax.set(ylim=(0, 1.02))
                 ax.grid(alpha=0.3)
                 ax.set_title(f"{fam}, {m}", fontsize=9)
