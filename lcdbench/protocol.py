@@ -121,7 +121,7 @@ class Protocol:
     def _check_truth(self, where: str) -> None:
         if self.truth not in _TRUTHS:
             raise ConfigError(f"{where}: truth must be one of {_TRUTHS}, got {self.truth!r}")
-        if self.distance_dims not in (2, 3) or isinstance(self.distance_dims, bool):
+        if not isinstance(self.distance_dims, int) or isinstance(self.distance_dims, bool) or self.distance_dims not in (2, 3):
             raise ConfigError(f"{where}: distance_dims must be 2 (ground plane) or 3, got {self.distance_dims!r}")
         for key in ("exclusion_s", "exclusion_m", "overlap_threshold", "overlap_tolerance_m", "overlap_radius_m"):
             v = getattr(self, key)
@@ -227,7 +227,7 @@ class Protocol:
         rule = self.truth_rule
         if rule.needs_times and times is None:
             raise ConfigError(f"protocol {self.name}: its {self.exclusion_s:g} s exclusion needs frame times, and "
-                              "these poses carry none (a KITTI poses file: give a TUM file or a dataset)")
+                              "these poses carry none (KITTI poses: give their times.txt, `lcdbench truth --times`)")
         if rule.needs_scans and overlaps is None:
             raise ConfigError(f"protocol {self.name}: the overlap rule needs the scans: give a dataset, not poses alone")
         return build(rule, poses, times, overlaps)

@@ -97,6 +97,10 @@ def test_rules_beyond_the_ground_plane_refuse_the_ground_plane_path() -> None:
         load_protocol("revisit_ov0.3").ground_truth_of(_poses(np.zeros((80, 3))))
     with pytest.raises(ConfigError, match="revisit protocols only"):
         Protocol("v", distance_dims=3)
+    for bad in ({"distance_dims": 3.0}, {"distance_dims": 1}, {"truth": "iou"}, {"overlap_threshold": 0.0},
+                {"exclusion_s": -1.0}, {"overlap_radius_m": 0.0}):
+        with pytest.raises(ConfigError):
+            Protocol("r", mode="revisit", **bad)
 
 
 def test_names_files_and_fingerprint_fields() -> None:
