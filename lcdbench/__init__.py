@@ -15,7 +15,7 @@ feature_cache.py  the feature cache; storage.py atomic writes and the cache root
 bench.py          the resumable grid; executors.py, executors_dask.py, locks.py where cells run
 score.py          features computed elsewhere, scored by the same engine; study.py matcher studies
 score_matches.py  a whole system's matches computed elsewhere (score --matches), same protocols and metrics
-tables.py         the tables `run` prints; reporting/ the markdown report, figures, Table III
+tables.py         the tables `run` prints; reporting/ the report (pages, figures, notes, compact runs)
 paper_reference.py the paper's own numbers (for comparison only); progress.py progress bars
 registry.py       plugins by entry point; errors.py the one exception root; defaults.py, threads.py
 datasets/         sim, kitti, folder, rosbag readers, pose files and frames, the scan cache
