@@ -449,7 +449,7 @@ def _has_candidate(sd: SequenceDistances, protocol: Protocol) -> np.ndarray:
     """Per query, whether any reference is a candidate (the candidate mask's rows; without one,
     the protocol's revisit exclusion: query q has the candidates r < q - exclusion)."""
     if sd.allowed is not None:
-        return np.asarray(sd.allowed, dtype=bool).all(axis=1)
+        return np.asarray(sd.allowed, dtype=bool).any(axis=1)
     exclusion = protocol.exclusion
     n = sd.n_frames
     return np.ones(n, bool) if exclusion is None else np.arange(n) > exclusion
