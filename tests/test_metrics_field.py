@@ -221,14 +221,15 @@ def _loop(tmp: Path) -> tuple[Path, Path]:
     return tmp / "loop.npy", tmp / "loop.txt"
 
 
-@pytest.mark.parametrize("matcher", ["nearest", "oracle"])
-def test_metrics_recomputed_from_a_saved_run_equal_the_stored_ones(tmp_path: Path, matcher: str) -> None:
+@pytest.mark.parametrize("matcher, streaming", [("nearest", "off"), ("nearest", "on"), ("oracle", "off")])
+def test_metrics_recomputed_from_a_saved_run_equal_the_stored_ones(tmp_path: Path, matcher: str,
+                                                                   streaming: str) -> None:
     from lcdbench.protocol import load_protocol
     from lcdbench.result import RESULT_FILE, Result
     from lcdbench.score import score
 
     f, p = _loop(tmp_path)
-    res = score(f, p, load_protocol("revisit"), matcher=matcher, out_dir=tmp_path / "run")
+    res = score(f, p, load_protocol("revisit"), matcher=matcher, out_dir=tmp_path / "run", streaming=streaming)
     back = Result.load(tmp_path / "run")
     a = back.arrays
     if "top_refs" not in a:
@@ -251,3 +252,39 @@ def test_metrics_recomputed_from_a_saved_run_equal_the_stored_ones(tmp_path: Pat
         m = res.metrics
         assert 0 < m["recall_at_n"]["1"] < m["recall_at_n"]["25"] <= 1
         assert m["max_f1"]["strict"] <= m["max_f1"]["paper"]
+
+
+def test_a_correct_ranked_reference_implies_a_true_match() -> None:
+    # query 1's inputs say no true match, yet its third-ranked reference lies within d_thresh
+    top = _ranking(3, [0, 2, None])
+    m = _quiet([0.9, 0.5, 0.1], top[:, 0], [True, False, True], top_correct=top)
+    assert m["n_true"] == 3 and m["recall_at_100p"]["strict"] == pytest.approx(1 / 3)
+    assert m["recall_at_n"]["5"] == pytest.approx(2 / 3)
+
+
+def test_query_arrays_widen_and_check_the_ranking() -> None:
+    from types import SimpleNamespace
+
+    from lcdbench.errors import PluginError
+    from lcdbench.matcher import Matches
+    from lcdbench.pipeline import query_arrays
+    from lcdbench.protocol import load_protocol
+
+    xy_yaw = np.array([[0.0, 0, 0], [100, 0, 0], [3, 0, 0], [200, 0, 0]])
+    sd = SimpleNamespace(n_frames=4, seq_id="s", xy_yaw=xy_yaw, query_viewpoint=xy_yaw, allowed=None,
+                         rotation_argmin=None)
+    protocol = load_protocol("T1_R1")
+    pred = np.array([2, 0, 1, -1])
+    top = np.array([[2, 0, 1], [0, 2, 1], [1, 0, -1], [-1, -1, -1]])
+    a = query_arrays(sd, protocol, Matches(pred, np.zeros(4), top))
+    assert a["top_refs"].shape == (4, K) and (a["top_refs"][:, 3:] == -1).all()
+    np.testing.assert_array_equal(a["top_refs"][:, :3], top)
+    np.testing.assert_array_equal(a["top_correct"][:, :3], [[True, True, False], [False, False, True],
+                                                            [False, True, False], [False, False, False]])
+    assert not a["top_correct"][:, 3:].any() and a["has_candidate"].all()
+    np.testing.assert_array_equal(a["top_correct"][:, 0], a["correct"])
+    assert "top_refs" not in query_arrays(sd, protocol, Matches(pred, np.zeros(4)))
+    with pytest.raises(PluginError, match=r"top_refs\[:, 0\] differs from pred_ref in 1 queries"):
+        query_arrays(sd, protocol, Matches(pred, np.zeros(4), np.array([[2], [0], [0], [-1]])))
+    with pytest.raises(PluginError, match="shape"):
+        query_arrays(sd, protocol, Matches(pred, np.zeros(4), np.zeros((4, K + 1), np.int64)))
