@@ -93,14 +93,15 @@ def test_a_run_records_the_system_its_configuration_and_the_package_version(tmp_
     from lcdbench.pipeline import RunConfig, run
     from lcdbench.protocol import load_protocol
 
-    res = run(RunConfig(descriptor="mapclosures", protocol=load_protocol("T1_R1"), sequences=("00",), frames=N,
-                        matcher="seqslam", descriptor_conf={"hamming_distance_threshold": 40}), tmp_path / "r")
+    # T0_R0: the queries' maps are the references' own, so the package finds each query's own frame
+    res = run(RunConfig(descriptor="mapclosures", protocol=load_protocol("T0_R0"), sequences=("00",), frames=N,
+                        matcher="seqslam", descriptor_conf={"inliers_threshold": 6}), tmp_path / "r")
     info = json.loads((tmp_path / "r" / "result.json").read_text())
     assert info["matched_by"] == {"descriptor": "mapclosures", "replaces_matcher": "seqslam"}
     assert info["versions"]["map-closures"] == version("map-closures")
-    assert info["descriptor_conf"]["hamming_distance_threshold"] == 40
+    assert info["descriptor_conf"]["inliers_threshold"] == 6
     assert info["descriptor_conf"]["density_map_resolution"] == 0.5
     assert res.arrays["pred_ref"].shape == (N,) and (res.arrays["score"] >= 0).all()
     assert res.metrics["n_queries"] == N
-    # the queries were matched against the reference maps (at 1 m, mostly their own frame's)
-    assert (res.arrays["pred_ref"] == np.arange(N)).mean() >= 0.5
+    # matched against the reference maps, not in frame order
+    assert (res.arrays["pred_ref"] == np.arange(N)).mean() >= 0.8
