@@ -462,10 +462,10 @@ def _padded_top_refs(seq_id: str, top: Any, pred_ref: np.ndarray) -> np.ndarray:
 
     top = np.asarray(top)
     n = len(pred_ref)
-    if top.ndim != 2 or top.shape[0] != n or not 1 <= top.shape[1] <= TOP_K or not np.issubdtype(top.dtype, np.integer):
+    if top.ndim != 2 or top.shape[0] != n or top.shape[1] > TOP_K or not np.issubdtype(top.dtype, np.integer):
         raise PluginError(f"sequence {seq_id}: the matcher's top_refs has shape {top.shape} ({top.dtype}), expected "
-                          f"({n}, K) integers with 1 <= K <= {TOP_K}")
-    differ = int((top[:, 0] != pred_ref).sum())
+                          f"({n}, K) integers with K <= {TOP_K}")
+    differ = int((top[:, 0] != pred_ref).sum()) if top.shape[1] else 0
     if differ:
         raise PluginError(f"sequence {seq_id}: the matcher's top_refs[:, 0] differs from pred_ref in {differ} queries")
     out = np.full((n, TOP_K), -1, np.int64)
