@@ -288,3 +288,24 @@ def test_query_arrays_widen_and_check_the_ranking() -> None:
         query_arrays(sd, protocol, Matches(pred, np.zeros(4), np.array([[2], [0], [0], [-1]])))
     with pytest.raises(PluginError, match="shape"):
         query_arrays(sd, protocol, Matches(pred, np.zeros(4), np.zeros((4, K + 1), np.int64)))
+
+
+def test_a_matcher_that_ranks_nothing_is_said_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                   caplog: pytest.LogCaptureFixture) -> None:
+    import dataclasses
+    import logging
+
+    from lcdbench.matchers.nearest import Nearest
+    from lcdbench.protocol import load_protocol
+    from lcdbench.score import score
+
+    plain = Nearest._match
+    monkeypatch.setattr(Nearest, "_match", lambda self, d, a: dataclasses.replace(plain(self, d, a), top_refs=None))
+    f, p = _loop(tmp_path)
+    with caplog.at_level(logging.WARNING):
+        res = score(f, p, load_protocol("revisit"), matcher="nearest", out_dir=tmp_path / "run", streaming="off")
+    said = [r.getMessage() for r in caplog.records if "Recall@N" in r.getMessage()]
+    assert said == ["matcher 'nearest' ranks no references (Matches.top_refs): Recall@N is NaN"]
+    assert "top_refs" not in res.arrays and "top_correct" not in res.arrays
+    assert all(math.isnan(v) for v in res.metrics["recall_at_n"].values())
+    assert not math.isnan(res.metrics["extended_precision"]["strict"])
