@@ -309,3 +309,28 @@ def test_a_matcher_that_ranks_nothing_is_said_once(tmp_path: Path, monkeypatch: 
     assert "top_refs" not in res.arrays and "top_correct" not in res.arrays
     assert all(math.isnan(v) for v in res.metrics["recall_at_n"].values())
     assert not math.isnan(res.metrics["extended_precision"]["strict"])
+
+
+def test_a_declined_query_with_candidates_is_a_rejection(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """has_candidate comes from the candidates, not from the matcher's answer: a query the
+    matcher declines (-1) although it had candidates is scored as rejected, not left out."""
+    import dataclasses
+
+    from lcdbench.matchers.nearest import Nearest
+    from lcdbench.protocol import load_protocol
+    from lcdbench.score import score
+
+    plain = Nearest._match
+
+    def declines_100(self, d, a):
+        m = plain(self, d, a)
+        pred, s, top = m.pred_ref.copy(), m.score.copy(), m.top_refs.copy()
+        pred[100], s[100], top[100] = -1, -np.inf, -1
+        return dataclasses.replace(m, pred_ref=pred, score=s, top_refs=top)
+
+    monkeypatch.setattr(Nearest, "_match", declines_100)
+    f, p = _loop(tmp_path)
+    res = score(f, p, load_protocol("revisit"), matcher="nearest", out_dir=tmp_path / "run", streaming="off")
+    m = res.metrics
+    assert res.arrays["has_candidate"][100] and res.arrays["has_true_match"][100]
+    assert (m["n_queries"], m["n_no_candidate"], m["n_true"]) == (69, 51, 61)
