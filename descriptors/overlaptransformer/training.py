@@ -1,0 +1,240 @@
+"""Training of OverlapTransformer in the harness: the authors' objective and optimiser, seeded,
+checkpointed after every epoch and resumable.
+
+The authors' settings (train/training_overlap_transformer_kitti.py) are the defaults: Adam at
+lr 5e-6, StepLR (x 0.9 every 5 epochs), 100 epochs, one query per update with 6 positives and
+6 negatives, the lazy triplet loss at margin 0.5 (loss.py), the network at the authors' sizes
+(nets.Arch). An epoch visits every query that has a positive and a negative once, in a seeded
+random order (the authors visit each query of OverlapNet's pair list once an epoch); positives
+and negatives come from data.pairs_by_distance, drawn without replacement from a seeded
+torch.Generator (fewer positives than `pos_num`: all of them).
+
+Everything random flows from `seed`: the initialisation (nets.build_network) and one
+generator for the epoch order and the draws; its state goes into the checkpoint, so a resumed
+run ends where an uninterrupted one does (on CPU, same thread count). The network has no
+dropout and no batch norm, so there is no other randomness.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from lcdbench.errors import ConfigError, WeightsError
+from lcdbench.progress import progress
+from lcdbench.storage import atomic_write_bytes
+
+from .data import RangeSet, pairs_by_distance
+from .loss import MARGIN, lazy_triplet_loss
+from .nets import Arch, build_network, to_input
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT = "checkpoint.pt"
+CURVES_CSV = "losses.csv"
+CHECKPOINT_FORMAT = "lcdbench-overlaptransformer-checkpoint-1"
+
+
+@dataclass
+class TrainConfig:
+    """Hyper-parameters of one training run (all of it goes into the checkpoint and metadata)."""
+
+    epochs: int = 100
+    lr: float = 5e-6
+    lr_step_epochs: int = 5
+    lr_gamma: float = 0.9
+    margin: float = MARGIN
+    pos_num: int = 6
+    neg_num: int = 6
+    queries_per_step: int = 1
+    seed: int = 0
+    arch: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.epochs < 0 or self.lr_step_epochs < 1 or min(self.pos_num, self.neg_num, self.queries_per_step) < 1:
+            raise ConfigError("overlaptransformer training: need epochs >= 0, lr_step_epochs >= 1 and "
+                              "pos_num, neg_num, queries_per_step >= 1")
+        if not self.lr > 0 or not 0 < self.lr_gamma <= 1 or not self.margin > 0:
+            raise ConfigError("overlaptransformer training: need lr > 0, 0 < lr_gamma <= 1 and margin > 0")
+        self.arch = Arch.from_dict(dict(self.arch)).as_dict()
+
+    @property
+    def network_arch(self) -> Arch:
+        """The network's sizes."""
+        return Arch.from_dict(self.arch)
+
+    def identity(self) -> dict[str, Any]:
+        """The fields a checkpoint must share to be resumed (all but epochs: a run may be extended)."""
+        d = asdict(self)
+        d.pop("epochs")
+        return d
+
+    def lr_at(self, epoch: int) -> float:
+        """Learning rate of epoch `epoch` (0-based): StepLR."""
+        return float(self.lr * self.lr_gamma ** (epoch // self.lr_step_epochs))
+
+
+def resolve_device(device: str) -> torch.device:
+    """'auto' -> cuda when available, else cpu; 'cuda' without a GPU is a ConfigError."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("--device cuda asked for, but torch sees no CUDA device")
+    return torch.device(device)
+
+
+class Trainer:
+    """Trains one OverlapTransformer on a data.RangeSet, checkpointing into `out_dir`; `fit()`
+    continues from a checkpoint of the same configuration and data found there."""
+
+    def __init__(self, config: TrainConfig, data: RangeSet, out_dir: str | Path, device: str = "cpu",
+                 heldout: Any = None) -> None:
+        self.cfg = config
+        self.data = data
+        self.heldout = heldout
+        self.out = Path(out_dir)
+        self.device = resolve_device(device)
+        arch = config.network_arch
+        if data.images.shape[1:] != (arch.rows, arch.cols):
+            raise ConfigError(f"training range images are {data.images.shape[1:]}, the network reads {(arch.rows, arch.cols)}")
+        self.net = build_network(arch, config.seed).to(self.device)
+        self.opt = torch.optim.Adam(self.net.parameters(), config.lr)
+        self.gen = torch.Generator().manual_seed(config.seed + 1)
+        self.positives, self.near = pairs_by_distance(data.xy, data.seq)
+        n = len(data)
+        self.queries = np.asarray([i for i in range(n) if len(self.positives[i]) and len(self.near[i]) < n], np.int64)
+        if len(self.queries) == 0:
+            raise ConfigError("no training frame has both a positive and a negative (see data.py's radii)")
+        self.epoch = 0
+        self.history: list[dict[str, float]] = []
+        self.wall_s = 0.0
+        self.resumed_from: int | None = None
+        if (self.out / CHECKPOINT).exists():
+            self._load_checkpoint()
+
+    # -- one update -------------------------------------------------------------------------
+    def _draw(self, pool: np.ndarray, k: int) -> np.ndarray:
+        if len(pool) <= k:
+            return pool
+        return pool[torch.randperm(len(pool), generator=self.gen)[:k].numpy()]
+
+    def negatives(self, i: int) -> np.ndarray:
+        """`neg_num` negatives of frame i, drawn uniformly (rejecting its near frames)."""
+        n, k, near = len(self.data), self.cfg.neg_num, self.near[i]
+        out: list[int] = []
+        while len(out) < k:
+            cand = torch.randint(0, n, (4 * k,), generator=self.gen).numpy()
+            ok = cand[~np.isin(cand, near)]
+            out += [int(c) for c in ok if c not in out][: k - len(out)]
+        return np.asarray(out, np.int64)
+
+    def step(self, queries: np.ndarray) -> dict[str, float]:
+        """One Adam update on the lazy triplet loss of `queries` (frame indices)."""
+        groups = [(int(i), self._draw(self.positives[int(i)], self.cfg.pos_num), self.negatives(int(i))) for i in queries]
+        idx = np.concatenate([np.concatenate([[i], p, n]) for i, p, n in groups])
+        self.net.train()
+        f = self.net(to_input(self.data.images[idx]).to(self.device))
+        losses, s = [], 0
+        for _, p, n in groups:
+            q, fp, fn = f[s], f[s + 1 : s + 1 + len(p)], f[s + 1 + len(p) : s + 1 + len(p) + len(n)]
+            losses.append(lazy_triplet_loss(q, fp, fn, self.cfg.margin))
+            s += 1 + len(p) + len(n)
+        loss = torch.stack(losses).mean()
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+        return {"loss": float(loss.detach()), "active": float(np.mean([float(v.detach()) > 0 for v in losses]))}
+
+    # -- epochs -----------------------------------------------------------------------------
+    def run_epoch(self) -> dict[str, float]:
+        """One pass over every eligible query in a seeded random order."""
+        t0 = time.perf_counter()
+        lr = self.cfg.lr_at(self.epoch)
+        for g in self.opt.param_groups:
+            g["lr"] = lr
+        order = self.queries[torch.randperm(len(self.queries), generator=self.gen).numpy()]
+        steps = np.array_split(order, max(1, int(np.ceil(len(order) / self.cfg.queries_per_step))))
+        total = active = 0.0
+        for qs in progress(steps, desc=f"train overlaptransformer epoch {self.epoch + 1}/{self.cfg.epochs}", unit="step"):
+            out = self.step(qs)
+            total += out["loss"] * len(qs)
+            active += out["active"] * len(qs)
+        row: dict[str, float] = {"epoch": float(self.epoch + 1), "lr": lr, "loss": total / len(order),
+                                 "active_queries": active / len(order), "steps": float(len(steps))}
+        if self.heldout is not None:
+            from .heldout import heldout_quality
+
+            q = heldout_quality(self.net, self.heldout, str(self.device))
+            row["heldout_recall_at_1"], row["heldout_pos_above_neg"] = q["recall_at_1"], q["pos_above_neg"]
+        self.epoch += 1
+        dt = time.perf_counter() - t0
+        self.wall_s += dt
+        row["epoch_s"] = dt
+        self.history.append(row)
+        return row
+
+    def fit(self, epochs: int | None = None) -> list[dict[str, float]]:
+        """Train up to `epochs` (default: the config's), checkpointing after each epoch."""
+        target = self.cfg.epochs if epochs is None else epochs
+        while self.epoch < target:
+            row = self.run_epoch()
+            log.info("epoch %d: %s", self.epoch, {k: round(v, 4) for k, v in row.items()})
+            self.save_checkpoint()
+            self.write_curves()
+        return self.history
+
+    # -- checkpoints ------------------------------------------------------------------------
+    def save_checkpoint(self) -> Path:
+        """Everything needed to resume (tensors and plain data: loads with weights_only)."""
+        buf = io.BytesIO()
+        torch.save({"format": CHECKPOINT_FORMAT, "config": self.cfg.identity(), "data_hash": self.data.data_hash,
+                    "epoch": self.epoch, "model": self.net.state_dict(), "opt": self.opt.state_dict(),
+                    "gen_state": self.gen.get_state(), "history": self.history, "wall_s": self.wall_s}, buf)
+        path = self.out / CHECKPOINT
+        atomic_write_bytes(path, buf.getvalue())
+        return path
+
+    def _load_checkpoint(self) -> None:
+        path = self.out / CHECKPOINT
+        try:
+            st = torch.load(path, map_location=self.device, weights_only=True)
+        except Exception as e:  # noqa: BLE001 - any unreadable file is one clear error
+            raise WeightsError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from e
+        if not isinstance(st, dict) or st.get("format") != CHECKPOINT_FORMAT:
+            raise WeightsError(f"{path}: not an lcdbench OverlapTransformer checkpoint")
+        if st["config"] != self.cfg.identity():
+            raise ConfigError(f"{path}: checkpoint was trained with {st['config']}, not {self.cfg.identity()}; "
+                              "use another --out folder or the same options")
+        if st["data_hash"] != self.data.data_hash:
+            raise ConfigError(f"{path}: checkpoint's training data hash {st['data_hash']} differs from {self.data.data_hash}")
+        try:
+            self.net.load_state_dict(st["model"])
+            self.opt.load_state_dict(st["opt"])
+        except (KeyError, RuntimeError, ValueError) as e:
+            raise WeightsError(f"{path}: checkpoint does not fit the network: {e}") from e
+        self.gen.set_state(st["gen_state"])
+        self.history, self.epoch, self.wall_s = list(st["history"]), int(st["epoch"]), float(st["wall_s"])
+        self.resumed_from = self.epoch
+        log.info("resumed overlaptransformer from %s at epoch %d", path, self.epoch)
+
+    def write_curves(self) -> Path:
+        """The per-epoch rows so far as CSV in the out folder."""
+        keys: list[str] = []
+        for row in self.history:
+            keys += [k for k in row if k not in keys]
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=keys)
+        w.writeheader()
+        for row in self.history:
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+        path = self.out / CURVES_CSV
+        atomic_write_bytes(path, buf.getvalue().encode())
+        return path

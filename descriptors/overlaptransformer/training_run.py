@@ -1,0 +1,133 @@
+"""One training run of OverlapTransformer, end to end: training range images (made and frozen,
+or read from a frozen snapshot), training with resume, held-out quality, provenance metadata and
+the export of the weights. `lcdbench train --descriptor overlaptransformer` calls `run_training`."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+#: The objective, in the exported metadata.
+OBJECTIVE_NOTE = ("lazy triplet loss (hardest positive, hinge summed over the negatives, margin 0.5), "
+                  "positives within 5 m, negatives beyond 25 m or in another sequence")
+
+
+def run_training(
+    dataset: str,
+    sequences: str,
+    out_dir: str | Path,
+    *,
+    seed: int,
+    config: dict[str, Any] | None = None,
+    device: str = "auto",
+    max_samples: int | None = None,
+    heldout_sequence: str = "",
+    threads: int = 1,
+    data_file: str | Path | None = None,
+    export_dir: str | Path | None = None,
+    command: str = "",
+    say: Callable[[str], None] = log.info,
+) -> list[Path]:
+    """Train OverlapTransformer and export it; returns the weights files written.
+
+    `config`: TrainConfig fields beyond seed (absent = the authors' settings; `arch` a dict of
+    nets.Arch fields). Rerunning with the same `out_dir` resumes from its checkpoint. The
+    training range images are frozen into out_dir/train_data.npz unless they come from
+    `data_file`. The weights and a metadata JSON (provenance, held-out quality on
+    `heldout_sequence` unless '') go to out_dir/export and `export_dir`.
+    """
+    import time
+
+    import torch
+
+    from lcdbench.descriptors.bigan.data import parse_sequences
+
+    from . import data as ot_data
+    from .heldout import heldout_quality
+    from .range_image import Projection
+    from .training import CURVES_CSV, Trainer, TrainConfig
+    from .weights import NAME, export_weights
+
+    if threads:
+        torch.set_num_threads(threads)
+    t_start = time.perf_counter()
+    from dataclasses import fields
+
+    from lcdbench.errors import ConfigError
+
+    unknown = sorted(set(config or {}) - {f.name for f in fields(TrainConfig)})
+    if unknown:
+        raise ConfigError(f"{NAME} training: unknown settings {unknown}; known: {sorted(f.name for f in fields(TrainConfig))}")
+    cfg = TrainConfig(**{**(config or {}), "seed": seed})
+    arch = cfg.network_arch
+    proj = Projection(rows=arch.rows, cols=arch.cols)
+    out_dir = Path(out_dir)
+    if data_file:
+        data = ot_data.load_training_snapshot(data_file)
+        dataset, seqs = data.info.get("dataset", dataset), list(data.info.get("sequences", []))
+    else:
+        seqs = parse_sequences(sequences)
+        data = ot_data.load_training_set(dataset, seqs, seed=seed, max_samples=max_samples, proj=proj)
+        ot_data.save_training_set(data, out_dir / "train_data.npz")
+    t_data = time.perf_counter() - t_start
+    say(f"training data: {len(data)} range images from {dataset} {','.join(seqs)} (hash {data.data_hash}), {t_data:.0f} s")
+    heldout = ot_data.load_heldout_set(dataset, heldout_sequence, proj) if heldout_sequence else None
+    trainer = Trainer(cfg, data, out_dir, device=device, heldout=heldout)
+    if trainer.resumed_from is not None:
+        say(f"resuming from {out_dir / 'checkpoint.pt'} at epoch {trainer.resumed_from}")
+    trainer.fit()
+    meta = provenance(trainer, data, dataset, command, t_data)
+    if heldout is not None:
+        meta["heldout"] = heldout_quality(trainer.net, heldout, str(trainer.device))
+        say(f"held-out quality on {heldout_sequence}: Recall@1 {meta['heldout']['recall_at_1']:.3f}, "
+            f"positives above negatives {meta['heldout']['pos_above_neg']:.3f}")
+    written = []
+    for target in [out_dir / "export"] + ([Path(export_dir)] if export_dir else []):
+        pt, js = export_weights(trainer.net, proj, target, meta)
+        if target != out_dir:
+            (target / f"{NAME}_{CURVES_CSV}").write_bytes((out_dir / CURVES_CSV).read_bytes())
+        say(f"wrote {pt} ({pt.stat().st_size / 1e6:.2f} MB) and {js}")
+        written.append(pt)
+    return written
+
+
+def provenance(trainer: Any, data: Any, dataset: str, command: str, t_data: float) -> dict[str, Any]:
+    """The metadata of a finished run: what was trained on what, how long, with which versions."""
+    import platform
+    from dataclasses import asdict
+    from datetime import datetime, timezone
+
+    import torch
+
+    from lcdbench import __version__
+    from lcdbench.descriptors.bigan.training_run import dataset_is_simulated
+
+    from .nets import AUTHORS_UNUSED_PARAMS, Arch, build_network, n_params
+
+    authors = n_params(build_network(Arch(), 0))
+    return {
+        "descriptor": "overlaptransformer",
+        "command": command,
+        "seed": trainer.cfg.seed,
+        "epochs": trainer.epoch,
+        "config": asdict(trainer.cfg),
+        "objective": OBJECTIVE_NOTE,
+        "parameters": {"network": n_params(trainer.net), "authors_used": authors,
+                       "authors_module_total": authors + AUTHORS_UNUSED_PARAMS},
+        "training_data": {"hash": data.data_hash, **data.info},
+        "training_queries": int(len(trainer.queries)),
+        "final": trainer.history[-1] if trainer.history else {},
+        "training_wall_s": round(trainer.wall_s, 1),
+        "data_extraction_s": round(t_data, 1),
+        "device": str(trainer.device),
+        "torch_threads": torch.get_num_threads(),
+        "lcdbench_version": __version__,
+        "torch_version": torch.__version__,
+        "python": platform.python_version(),
+        "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "simulated": dataset_is_simulated(dataset),
+    }
