@@ -108,9 +108,10 @@ def imu_to_velo() -> np.ndarray:
     return out
 
 
-def kitti_raw(root: Path, frames: Frames) -> tuple[str, list[np.ndarray]]:
-    date = root / "2011_10_03"
-    drive = date / "2011_10_03_drive_0027_sync"
+def kitti_raw(root: Path, frames: Frames, drive: str = "2011_10_03/2011_10_03_drive_0027_sync") -> tuple[str, list[np.ndarray]]:
+    """The frames as a KITTI raw drive (by default odometry sequence 00's)."""
+    date = root / drive.split("/")[0]
+    drive = root / drive
     n = len(frames.scans)
     _bins(drive / "velodyne_points" / "data", frames.scans, [f"{i:010d}.bin" for i in range(n)])
     _rows(drive / "velodyne_points" / "timestamps.txt", [_datetime(T0 + t) for t in frames.times])

@@ -87,21 +87,23 @@ def _first_scan(root: Path, pattern: str) -> Path:
 DAMAGES = [
     ("mulran", lambda r: (r / "00" / "global_pose.csv").unlink(), "global_pose.csv: missing MulRan poses file"),
     ("mulran", lambda r: _shift_csv(r / "00" / "global_pose.csv", 10**10), "poses do not cover the scans: 0 of 6"),
-    ("mulran", lambda r: _truncate(_first_scan(r, "*.bin")), "is not a multiple of 16 (truncated scan?)"),
+    ("mulran", lambda r: _truncate(_first_scan(r, "*.bin"), 15), "is not a multiple of 16 (truncated scan?)"),
     ("nclt", lambda r: (r / "ground_truth" / "groundtruth_00.csv").unlink(), "groundtruth_00.csv: missing NCLT ground-truth"),
     ("nclt", lambda r: _cut(r / "ground_truth" / "groundtruth_00.csv", 6), "poses do not cover the scans: 2 of 6"),
-    ("nclt", lambda r: _truncate(_first_scan(r, "*.bin")), "is not a multiple of 8 (truncated scan?)"),
+    ("nclt", lambda r: _truncate(_first_scan(r, "*.bin"), 7), "is not a multiple of 8 (truncated scan?)"),
     ("kitti360", lambda r: (r / "calibration" / "calib_cam_to_velo.txt").unlink(), "calib_cam_to_velo.txt: missing"),
     ("kitti360", lambda r: _drop_last_scan(r), "frame 5 has a pose but no scan"),
     ("kitti360", lambda r: _cut(r / "data_3d_raw" / "00" / "velodyne_points" / "timestamps.txt"), "5 timestamps but 6 scans"),
     ("kitti-raw", lambda r: sorted(r.rglob("oxts/data/*.txt"))[-1].unlink(), "5 OXTS packets but 6 scans"),
     ("kitti-raw", lambda r: (r / "2011_10_03" / "calib_imu_to_velo.txt").unlink(), "calib_imu_to_velo.txt: missing"),
     ("boreas", lambda r: _cut(r / "00" / "applanix" / "lidar_poses.csv"), "5 poses but 6 scans"),
-    ("boreas", lambda r: _truncate(_first_scan(r, "*.bin")), "is not a multiple of 24 (truncated scan?)"),
+    ("boreas", lambda r: _shift_first(r / "00" / "applanix" / "lidar_poses.csv", ",", 1, 10**6), "row 2 is at"),
+    ("helipr", lambda r: _shift_first(r / "00" / "LiDAR_GT" / "global_Ouster_gt.txt", " ", 0, 10**9), "line 1 is at"),
+    ("boreas", lambda r: _truncate(_first_scan(r, "*.bin"), 23), "is not a multiple of 24 (truncated scan?)"),
     ("newer-college", lambda r: (r / "00" / "ground_truth" / "registered_poses.csv").unlink(), "missing Newer College"),
     ("newer-college", lambda r: _cut(r / "00" / "ground_truth" / "registered_poses.csv", 4), "2 of 6 scans have a pose"),
     ("helipr", lambda r: _cut(r / "00" / "LiDAR_GT" / "global_Ouster_gt.txt"), "5 poses but 6 scans"),
-    ("helipr", lambda r: _truncate(_first_scan(r, "*.bin")), "is not a multiple of 26 (truncated scan?)"),
+    ("helipr", lambda r: _truncate(_first_scan(r, "*.bin"), 25), "is not a multiple of 26 (truncated scan?)"),
 ]
 
 
@@ -110,8 +112,17 @@ def _drop_last_scan(root: Path) -> None:
     _cut(root / "data_3d_raw" / "00" / "velodyne_points" / "timestamps.txt")
 
 
-def _truncate(path: Path) -> None:
-    path.write_bytes(path.read_bytes()[:-3])
+def _truncate(path: Path, by: int) -> None:
+    """Cut `by` bytes off a scan: one byte more than a whole record is left over."""
+    path.write_bytes(path.read_bytes()[:-by])
+
+
+def _shift_first(path: Path, sep: str, row: int, by: int) -> None:
+    """Move the time of line `row` by `by` (the file's unit) off its scan's."""
+    lines = path.read_text().splitlines()
+    t, rest = lines[row].split(sep, 1)
+    lines[row] = f"{int(float(t)) + by}{sep}{rest}"
+    path.write_text("\n".join(lines) + "\n")
 
 
 def _shift_csv(path: Path, by: int) -> None:
@@ -149,11 +160,22 @@ def test_unposed_scans_are_dropped_and_counted(few: Frames, tmp_path: Path) -> N
     # MulRan: a scan whose nearest pose is further than `tolerance` gets none
     spec, _ = WRITERS["mulran"](tmp_path / "mulran", few)
     csv = tmp_path / "mulran" / "00" / "global_pose.csv"
-    csv.write_text("".join(csv.read_text().splitlines(keepends=True)[:-1]))  # the last scan lies 0.1 s after the last pose
+    lines = csv.read_text().splitlines(keepends=True)
+    csv.write_text("".join(lines[:-1]))  # the last scan lies 0.1 s after the last pose
+    gap = int(lines[-1].split(",")[0]) * 1e-9 - int(lines[-2].split(",")[0]) * 1e-9  # as the reader computes it
+    seq = registry.create_dataset(spec + f",tolerance={gap * 0.999!r}").open("00")
+    assert len(seq) == 5 and seq.notes["unposed_scans"] == 1
+    seq = registry.create_dataset(spec + f",tolerance={gap!r}").open("00")  # exactly at the tolerance: kept
+    assert len(seq) == 6 and seq.notes["unposed_scans"] == 0
+    # Newer College: poses are paired with the scans by time, not by position
+    spec, scans = WRITERS["newer-college"](tmp_path / "ncd", few)
+    gt = tmp_path / "ncd" / "00" / "ground_truth" / "registered_poses.csv"
+    header, first, *rest = gt.read_text().splitlines(keepends=True)
+    gt.write_text(header + "".join(rest))
     seq = registry.create_dataset(spec + ",tolerance=0.05").open("00")
     assert len(seq) == 5 and seq.notes["unposed_scans"] == 1
-    seq = registry.create_dataset(spec + ",tolerance=0.1").open("00")  # exactly at the tolerance: kept
-    assert len(seq) == 6 and seq.notes["unposed_scans"] == 0
+    np.testing.assert_array_equal(seq.points(0), scans[1])
+    np.testing.assert_allclose(seq.poses, np.linalg.inv(few.poses[1]) @ few.poses[1:], atol=1e-5)  # re-based on the first
 
 
 def test_invalid_points_are_dropped_and_counted(few: Frames, tmp_path: Path) -> None:
@@ -210,8 +232,17 @@ def test_kitti_raw_odometry_range_needs_the_whole_drive(few: Frames, tmp_path: P
     spec, _ = WRITERS["kitti-raw"](tmp_path / "r", few)
     with pytest.raises(DataError, match="6 scans, but odometry sequence 00 is frames 0-4540 of the drive"):
         registry.create_dataset(spec.replace(",range=drive", "")).open("00")
+    # odometry sequence 04 is frames 0-270 of its drive: 271 frames are enough, 270 are not
+    n = 271
+    long = Frames("04", [few.scans[i % 6][:50] for i in range(n)], few.poses[np.arange(n) % 6], np.arange(n) * 0.1)
+    spec, _ = WRITERS["kitti-raw"](tmp_path / "r04", long, "2011_09_30/2011_09_30_drive_0016_sync")
+    spec = spec.replace(",range=drive", "")
+    assert len(registry.create_dataset(spec).open("04")) == n
+    sorted((tmp_path / "r04").rglob("*.bin"))[-1].unlink()
+    with pytest.raises(DataError, match="270 scans, but odometry sequence 04 is frames 0-270"):
+        registry.create_dataset(spec).open("04")
     with pytest.raises(ConfigError, match="range must be one of odometry, drive"):
-        registry.create_dataset(spec.replace("range=drive", "range=all"))
+        registry.create_dataset(spec + ",range=all")
 
 
 def test_helipr_sensor_option(few: Frames, tmp_path: Path) -> None:
@@ -238,3 +269,16 @@ def test_notes_record_the_pose_source_and_sensor(few: Frames, tmp_path: Path) ->
     assert notes["sensor"] == {"name": "Velodyne HDL-32E", "beams": 32, "vertical_fov_deg": [10.67, -30.67]}
     assert "moved onto the Velodyne" in notes["pose_source"]
     json.dumps(notes)
+
+
+def test_nclt_extrinsic_is_the_datasets_x_body_vel() -> None:
+    """x_body_vel = (x, y, z, roll, pitch, yaw): R = Rz(yaw) Ry(pitch) Rx(roll), written out here."""
+    from lcdbench.datasets.nclt import body_to_velodyne
+
+    r, p, h = np.deg2rad([0.807, 0.166, -90.703])
+    rz = np.array([[np.cos(h), -np.sin(h), 0], [np.sin(h), np.cos(h), 0], [0, 0, 1]])
+    ry = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
+    rx = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
+    e = body_to_velodyne()
+    np.testing.assert_allclose(e[:3, :3], rz @ ry @ rx, atol=1e-12)
+    np.testing.assert_allclose(e[:3, 3], [0.002, -0.004, -0.957])

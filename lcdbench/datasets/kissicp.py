@@ -5,8 +5,9 @@ makes (files present and whole, poses covering the scans).
 
 Each dataset module lists where its reader departs from kiss-icp's and why; what every one of
 them does differently: points are read with their intensity (kiss-icp's readers return x, y, z
-only), invalid points are dropped and counted, and a scan without a pose within `tolerance`
-seconds is dropped and counted instead of taking the nearest pose however far it is.
+only), invalid points are dropped and counted, and where poses are paired with scans by time,
+a scan without a pose within `tolerance` seconds is dropped and counted instead of taking the
+nearest pose however far it is.
 """
 
 from __future__ import annotations

@@ -10,8 +10,10 @@ of MulRan's `calib_base2ouster.txt` (kiss-icp's `_get_calibration`). Where lcdbe
 
 - kiss-icp conjugates the other way round (`T_lidar_to_base @ P @ T_base_to_lidar`, where the
   LiDAR's pose relative to the first one is `inv(E) @ P @ E` with E the Ouster's pose on the
-  base): lcdbench undoes its conjugation and applies the right one. For MulRan's level,
-  yawed-by-180-degrees mount the two differ by about 2 cm a pose.
+  base): lcdbench undoes its conjugation and applies the right one. kiss-icp's are the poses of
+  a frame E @ E away from the Ouster (3.6 m above it, turned 0.67 degrees in yaw): on level
+  ground within about 1 cm of the Ouster's positions, and 3.6 m x the tilt off where the car
+  pitches or rolls (6 cm at 1 degree).
 - a scan whose nearest pose is more than `tolerance` seconds away gets none (dropped, counted).
 - points are read with their intensity (`kitti.read_bin`: the same record layout as KITTI).
 """
