@@ -5,8 +5,9 @@ pipeline's own code (`pipeline.sequence_distances`); each matcher variant then m
 is scored with the same metrics as `lcdbench run` (pooled over the sequences). So the study
 isolates what the matcher does to a descriptor's quality. `VARIANTS` is the default set:
 `nearest`, OpenSeqSLAM's defaults, and SeqSLAM's sequence length (metres) x score sweep with
-the contrast window at its chosen default, a contrast-window sweep, and the causal (online)
-variant of both.
+the contrast window at its chosen default, the same sequence lengths with trajectories searched
+backwards too (`reverse`, for revisits in the opposite direction), a contrast-window sweep, and
+the causal (online) variant of both.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ class Variant:
     ds_m: float | None = None
     score: str | None = None
     contrast: Any = None
+    reverse: bool | None = None
 
     def make(self):
         """The matcher plugin."""
@@ -48,13 +50,19 @@ class Variant:
 
 
 def default_variants() -> list[Variant]:
-    """nearest, openseqslam, the ds x score sweep and the contrast-window sweep."""
+    """nearest, openseqslam, the ds x score sweep, the ds sweep both ways (forward and
+    reverse trajectories) and the contrast-window sweep."""
     out = [Variant("nearest", "nearest"), Variant("openseqslam (10/10/10 frames, ratio)", "openseqslam")]
     for score in SCORE_SWEEP:
         for ds in DS_SWEEP_M:
             conf = {"ds": f"{ds}m", "score": score}
             out.append(Variant(f"seqslam ds={ds}m score={score} (contrast default)", "seqslam", tuple(conf.items()),
                                ds_m=ds, score=score))
+    for reverse in (False, True):
+        for ds in DS_SWEEP_M[1:]:
+            conf = {"ds": f"{ds}m", "reverse": reverse}
+            out.append(Variant(f"seqslam ds={ds}m reverse={str(reverse).lower()} (score, contrast default)", "seqslam",
+                               tuple(conf.items()), ds_m=ds, reverse=reverse))
     for cw in CONTRAST_SWEEP:
         conf = {"contrast_window": cw}
         out.append(Variant(f"seqslam contrast={cw} (ds, score default)", "seqslam", tuple(conf.items()), contrast=cw))
@@ -112,15 +120,43 @@ def run_study(
                 rows.append({
                     "descriptor": dname, "protocol": protocol.name, "sequences": list(seqs), "variant": v.label,
                     "matcher": v.matcher, "conf": dict(v.conf), "ds_m": v.ds_m, "score": v.score,
-                    "contrast": v.contrast, "metrics": m,
+                    "contrast": v.contrast, "reverse": v.reverse, "metrics": m,
                 })
-                log.info("%s %s %s: %s", dname, protocol.name, v.label, m.get("max_f1"))
+                log.info("%s %s %s: max F1 %.3f", dname, protocol.name, v.label, value(m, "max_f1"))
     return rows
+
+
+def study_provenance(descriptors: list[str], protocols: list[Protocol], dataset: str = "sim",
+                     sequences: dict[str, tuple[str, ...]] | None = None) -> dict[str, Any]:
+    """What a study's numbers came from, for study.json: lcdbench's commit and code digest, each
+    protocol's noise seed and sequences, each descriptor's parameter hash (its weights hash
+    included) and the identity of every sequence."""
+    from .provenance import provenance
+    from .runconfig import sequence_identity
+
+    seqs = {p.name: list((sequences or {}).get(p.name) or p.test_sequences) for p in protocols}
+    return {
+        **provenance(),
+        "protocols": {p.name: {"seed": p.seed, "sequences": seqs[p.name]} for p in protocols},
+        "descriptors": {d: registry.create("descriptor", d).param_hash() for d in descriptors},
+        "sequence_identities": {s: sequence_identity(dataset, s) for s in sorted({s for v in seqs.values() for s in v})},
+    }
+
+
+def value(m: dict[str, Any], key: str, convention: str = "paper") -> float:
+    """One metric of a study row in either stored shape (a {"paper", "strict"} pair, or a float:
+    the paper's convention only); NaN where missing or null (NaN in study.json)."""
+    v = m.get(key)
+    if isinstance(v, dict):
+        v = v.get(convention)
+    elif convention != "paper":
+        v = None
+    return float("nan") if v is None else float(v)
 
 
 def recall(m: dict[str, Any]) -> float:
     """Recall at 100% precision, paper convention."""
-    return float(m["recall_at_100p"]["paper"])
+    return value(m, "recall_at_100p")
 
 
 def study_markdown(rows: list[dict[str, Any]], simulated: bool) -> str:
@@ -132,16 +168,14 @@ def study_markdown(rows: list[dict[str, Any]], simulated: bool) -> str:
     for d, p in keys:
         sel = [r for r in rows if (r["descriptor"], r["protocol"]) == (d, p)]
         out.append(f"#### {d}, {p} (sequences {', '.join(sel[0]['sequences'])}{label})\n")
-        out.append("| matcher | R@100P paper | R@100P strict | max F1 | ROC AUC |")
-        out.append("| --- | --- | --- | --- | --- |")
+        out.append("| matcher | R@100P paper | R@100P strict | max F1 paper | max F1 strict | ROC AUC |")
+        out.append("| --- | --- | --- | --- | --- | --- |")
         for r in sel:
             m = r["metrics"]
-            # NaN comes back from study.json as null
-            f = {k: float("nan") if v is None else float(v) for k, v in
-                 (("paper", m["recall_at_100p"]["paper"]), ("strict", m["recall_at_100p"]["strict"]),
-                  ("f1", m["max_f1"]), ("auc", m["roc_auc"]))}
+            f = {"paper": value(m, "recall_at_100p"), "strict": value(m, "recall_at_100p", "strict"),
+                 "f1": value(m, "max_f1"), "f1s": value(m, "max_f1", "strict"), "auc": value(m, "roc_auc")}
             out.append(f"| {r['variant']} | {100 * f['paper']:.1f}% | {100 * f['strict']:.1f}% "
-                       f"| {f['f1']:.3f} | {f['auc']:.3f} |")
+                       f"| {f['f1']:.3f} | {f['f1s']:.3f} | {f['auc']:.3f} |")
         out.append("")
     return "\n".join(out)
 
@@ -201,13 +235,17 @@ def study_figure(rows: list[dict[str, Any]], path, simulated: bool) -> None:
                              squeeze=False)
     for d, p in keys:
         sel = [r for r in rows if (r["descriptor"], r["protocol"]) == (d, p)]
-        for i, (metric, label) in enumerate(((recall, "R@100P (paper)"), (lambda m: m["max_f1"], "max F1"))):
+        for i, (metric, label) in enumerate(((recall, "R@100P (paper)"), (lambda m: value(m, "max_f1"), "max F1"))):
             ax = axes[2 * descs.index(d) + i][protos.index(p)]
             for score in SCORE_SWEEP:
                 pts = sorted((r["ds_m"], metric(r["metrics"])) for r in sel
-                             if r["score"] == score and r["ds_m"] is not None and r["contrast"] is None)
+                             if r["score"] == score and r["ds_m"] is not None and r["contrast"] is None
+                             and not r.get("reverse"))
                 if pts:
                     ax.plot(*zip(*pts), marker="o", label=f"seqslam {score}")
+            pts = sorted((r["ds_m"], metric(r["metrics"])) for r in sel if r.get("reverse"))
+            if pts:
+                ax.plot(*zip(*pts), marker="s", ls="-.", label="seqslam default score, reverse")
             for r in sel:
                 if r["matcher"] in ("nearest", "openseqslam") and not r["conf"]:
                     ax.axhline(metric(r["metrics"]), ls="--" if r["matcher"] == "nearest" else ":",

@@ -85,16 +85,32 @@ def test_seqslam_ranks_anchors_by_the_naive_trajectory_costs(conf: dict[str, Any
     allowed[30, 2:] = False  # a single candidate
     allowed[33] = False  # no candidate: dropped from the windows around it
     allowed[40, ::2] = False  # holes
-    for mask in (None, allowed):
+    sparse = rng.random((n, n)) < 0.3  # cuts most trajectories: queries matched on their own row
+    for mask in (None, allowed, sparse):
         costs: dict[int, np.ndarray] = {}
         keys = {"contrast_window": "R"}
         pred, _ = naive_seqslam(D, mask, **{keys.get(k, k): v for k, v in conf.items()}, costs=costs)
         got = OpenSeqSLAM(conf).match(D, mask)
         np.testing.assert_array_equal(got.pred_ref, pred)
-        want = np.full((n, TOP_K), -1, np.int64)
-        for q, c in costs.items():
-            want[q] = brute_ranking(c[None, :], TOP_K)[0]
-        np.testing.assert_array_equal(got.top_refs, want)
+        for q in range(n):
+            if q not in costs:
+                assert (got.top_refs[q] == -1).all(), q
+                continue
+            _assert_ranked_by(got.top_refs[q], costs[q], q)
+
+
+def _assert_ranked_by(row: np.ndarray, cost: np.ndarray, q: int, atol: float = 2e-5) -> None:
+    """`row` ranks the finite entries of `cost` (float64, naive) best first: the matcher's float32
+    costs may order values equal in exact arithmetic (contrast windows of two values) either way."""
+    finite = np.flatnonzero(np.isfinite(cost))
+    k = min(TOP_K, len(finite))
+    ranked = row[:k]
+    assert (ranked >= 0).all() and (row[k:] == -1).all() and len(set(ranked.tolist())) == k, q
+    assert np.isfinite(cost[ranked]).all(), q
+    assert (np.diff(cost[ranked]) >= -atol).all(), (q, cost[ranked])
+    rest = np.setdiff1d(finite, ranked)
+    if len(rest):
+        assert cost[rest].min() >= cost[ranked[-1]] - atol, q
 
 
 def test_seqslam_first_column_is_the_match_with_metres_windows() -> None:

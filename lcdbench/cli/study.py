@@ -33,7 +33,8 @@ def command(descriptors: str, protocols: str, dataset: str, sequences: tuple[str
     from .. import registry
     from ..protocol import load_protocol
     from ..storage import atomic_write_bytes, atomic_write_json
-    from ..study import contrast_figure, default_variants, grid_variants, run_study, study_figure, study_markdown
+    from ..study import (contrast_figure, default_variants, grid_variants, run_study, study_figure, study_markdown,
+                         study_provenance)
 
     names = [d.strip() for d in descriptors.split(",") if d.strip()]
     protos = [load_protocol(p.strip()) for p in protocols.split(",") if p.strip()]
@@ -44,7 +45,9 @@ def command(descriptors: str, protocols: str, dataset: str, sequences: tuple[str
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     atomic_write_json(folder / "study.json", {"dataset": dataset, "simulated": simulated, "frames": frames,
-                                              "sequences": list(sequences) or None, "rows": rows})
+                                              "sequences": list(sequences) or None,
+                                              "provenance": study_provenance(names, protos, dataset, per_protocol),
+                                              "rows": rows})
     atomic_write_bytes(folder / "study.md", study_markdown(rows, simulated).encode())
     study_figure(rows, folder / "study.png", simulated)
     if full_grid:
