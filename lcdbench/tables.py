@@ -35,8 +35,8 @@ def _ms(t: dict[str, Any], key: str, stage: str, fmt: str = ".2f") -> str:
 RECALL_NOTE = ("R@100P: recall at 100% precision. paper: of the queries whose best match is correct, the share "
                "accepted before the first wrong one (Yin et al.'s convention; max F1 paper, AP and ROC AUC use it "
                "too). strict: the same accepted matches over every query with a true match, so a loop not closed "
-               "correctly is a miss (the KITTI loop-closure convention of OverlapNet / LoGG3D-Net, which max F1 "
-               "strict uses). EP: extended precision (Ferrarini et al. 2020), the mean of the precision of the "
+               "correctly is a miss (the positives of OverlapNet's and LoGG3D-Net's KITTI loop-closure F1; "
+               "lcdbench.metrics says where their counting differs), as max F1 strict counts. EP: extended precision (Ferrarini et al. 2020), the mean of the precision of the "
                "most confident match and the strict R@100P. R@1: Recall@1, the share of the queries with a true "
                "match whose best-ranked reference lies within d_thresh, at no threshold (n/a: the matcher ranks "
                "no references).")
