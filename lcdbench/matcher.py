@@ -138,6 +138,9 @@ class Matcher(ABC):
     name: ClassVar[str] = ""
     default_conf: ClassVar[dict[str, Any]] = {}
     param_docs: ClassVar[dict[str, str]] = {}
+    #: Parameters added after runs were recorded, with the value that behaves as before they
+    #: existed: left out of `param_hash` at that value, so those runs stay current.
+    hash_omit: ClassVar[dict[str, Any]] = {}
 
     def __init__(self, conf: dict[str, Any] | None = None) -> None:
         conf = dict(conf or {})
@@ -165,8 +168,10 @@ class Matcher(ABC):
         return 1
 
     def param_hash(self) -> str:
-        """Digest of name and conf."""
-        return digest({"name": self.name, "conf": self.conf})
+        """Digest of name and conf (less the `hash_omit` parameters at their former behaviour)."""
+        conf = {k: v for k, v in self.conf.items()
+                if not (k in self.hash_omit and type(v) is type(self.hash_omit[k]) and v == self.hash_omit[k])}
+        return digest({"name": self.name, "conf": conf})
 
     def warm_up(self) -> float:
         """Compile the kernels `match` will call (numba compiles on first call), so that a timed

@@ -497,3 +497,14 @@ def test_reverse_trajectories_mirror_the_forward_ones() -> None:
     with pytest.raises(ConfigError, match="reverse"):
         SeqSLAM({"reverse": "yes"})
     assert registry.create("matcher", "openseqslam").conf["reverse"] is False
+
+
+def test_forward_only_keeps_the_parameter_hash_of_before_the_option() -> None:
+    """Runs recorded before `reverse` existed searched forward only: their matcher hash is
+    still the hash of reverse false, so they stay current; reverse true is another matcher."""
+    from lcdbench.hashing import digest
+
+    for cls in (SeqSLAM, OpenSeqSLAM):
+        before = {k: v for k, v in cls.default_conf.items() if k != "reverse"}
+        assert cls({"reverse": False}).param_hash() == digest({"name": cls.name, "conf": before})
+        assert cls({"reverse": True}).param_hash() != cls({"reverse": False}).param_hash()

@@ -242,6 +242,8 @@ class SeqSLAM(Matcher):
                    "which find places revisited in the opposite direction; false: forward only (OpenSeqSLAM)",
     }
 
+    hash_omit: dict[str, Any] = {"reverse": False}  # forward only, as before the parameter
+
     def _init(self, conf: dict[str, Any]) -> None:
         def number(key: str) -> float:
             v = conf[key]
