@@ -152,7 +152,8 @@ def run_curves(run: Result, protocol_mode: str | None = None) -> dict[str, Any]:
 
 def attach_curves(runs: list[Result], bounds: list[Result], cap_shown: float) -> None:
     """Compute and attach the curves of runs loaded with their arrays (and of the upper-bound
-    runs derived from them, with their SeqSLAM figure where the cap is below `cap_shown`)."""
+    runs derived from them, with their SeqSLAM figure where the cap is below `cap_shown`);
+    compact runs keep the curves they were read with."""
     from .ceiling import run_protocol, through_matcher
 
     for r in runs + bounds:
@@ -165,7 +166,7 @@ def attach_curves(runs: list[Result], bounds: list[Result], cap_shown: float) ->
         r.curves = run_curves(r, mode)
     for b in bounds:
         n_true = b.metrics.get("n_true") or 0
-        if n_true and b.metrics["n_correct"] / n_true < cap_shown and "through_seqslam" not in b.curves:
+        if b.arrays and n_true and b.metrics["n_correct"] / n_true < cap_shown and "through_seqslam" not in b.curves:
             b.curves["through_seqslam"] = _plain(through_matcher(b, "seqslam"))
 
 
