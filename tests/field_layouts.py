@@ -62,14 +62,14 @@ def mulran(root: Path, frames: Frames) -> tuple[str, list[np.ndarray]]:
 
 
 def nclt(root: Path, frames: Frames) -> tuple[str, list[np.ndarray]]:
-    from lcdbench.datasets.nclt import velodyne_in_flipped_body, write_velodyne_sync
+    from lcdbench.datasets.nclt import write_velodyne_sync
 
     flip = np.diag([1.0, -1.0, -1.0, 1.0])
     seq = root / "00" / "velodyne_sync"
     seq.mkdir(parents=True)
     us = [t // 1000 for t in ns(frames)]
     scans = [write_velodyne_sync(seq / f"{u}.bin", pts) for u, pts in zip(us, frames.scans)]
-    body = flip @ (frames.poses @ np.linalg.inv(velodyne_in_flipped_body())) @ flip
+    body = flip @ frames.poses @ flip  # velodyne_sync's points are in the body frame: NED, flipped
     ypr = Rotation.from_matrix(body[:, :3, :3]).as_euler("ZYX")
     rows = [f"{u}," + ",".join(f"{v:.17g}" for v in (*b[:3, 3], r, p, y)) for u, b, (y, p, r) in zip(us, body, ypr)]
     first, last = rows[0].split(",", 1)[1], rows[-1].split(",", 1)[1]

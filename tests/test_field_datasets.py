@@ -251,6 +251,11 @@ def test_helipr_sensor_option(few: Frames, tmp_path: Path) -> None:
         registry.create_dataset(spec + ",sensor=Hesai")
     with pytest.raises(DataError, match="no helipr sequence"):
         registry.create_dataset(spec + ",sensor=Velodyne").sequences()
+    # kiss-icp's record loop stops one record short: every scan's last point is lost there
+    from kiss_icp.datasets.helipr import HeLiPRDataset
+
+    seq = registry.create_dataset(spec).open("00")
+    assert len(seq.points(0)) == len(few.scans[0]) == len(HeLiPRDataset(str(tmp_path / "h" / "00"), "Ouster").get_data(0)) + 1
 
 
 def test_listed_with_their_origin_and_options() -> None:
@@ -267,18 +272,6 @@ def test_notes_record_the_pose_source_and_sensor(few: Frames, tmp_path: Path) ->
     spec, _ = WRITERS["nclt"](tmp_path / "n", few)
     notes = registry.create_dataset(spec).open("00").notes
     assert notes["sensor"] == {"name": "Velodyne HDL-32E", "beams": 32, "vertical_fov_deg": [10.67, -30.67]}
-    assert "moved onto the Velodyne" in notes["pose_source"]
+    assert "body poses, the frame of the velodyne_sync points" in notes["pose_source"]
     json.dumps(notes)
 
-
-def test_nclt_extrinsic_is_the_datasets_x_body_vel() -> None:
-    """x_body_vel = (x, y, z, roll, pitch, yaw): R = Rz(yaw) Ry(pitch) Rx(roll), written out here."""
-    from lcdbench.datasets.nclt import body_to_velodyne
-
-    r, p, h = np.deg2rad([0.807, 0.166, -90.703])
-    rz = np.array([[np.cos(h), -np.sin(h), 0], [np.sin(h), np.cos(h), 0], [0, 0, 1]])
-    ry = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
-    rx = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
-    e = body_to_velodyne()
-    np.testing.assert_allclose(e[:3, :3], rz @ ry @ rx, atol=1e-12)
-    np.testing.assert_allclose(e[:3, 3], [0.002, -0.004, -0.957])

@@ -9,12 +9,11 @@ conventions (`kiss_icp.datasets.nclt.NCLTDataset`):
 PATH is ROOT (every date with velodyne_sync/ is a sequence) or one date folder. kiss-icp's
 conventions are kept: the pose nearest in time among the ground truth's, scans outside its time
 span dropped, z up by flipping y and z (points and poses alike); its own methods turn the rows
-into poses (`load_valid_timestamps`, `load_gt_poses`). Where lcdbench departs:
+into poses (`load_valid_timestamps`, `load_gt_poses`). The ground truth is the body's (the
+Segway's) pose, and the velodyne_sync points are in the body frame too (the dataset's devkit,
+project_vel_to_cam.py, projects them into the cameras with the body-to-camera transform alone),
+so the poses are those of the points' frame with no extrinsic. Where lcdbench departs:
 
-- the ground truth is the body's (the Segway's) pose, and kiss-icp gives it to the Velodyne's
-  points as it is; lcdbench moves it onto the Velodyne with the dataset's body-to-Velodyne
-  extrinsic x_body_vel = (0.002, -0.004, -0.957 m, roll 0.807, pitch 0.166, yaw -90.703 deg),
-  R = Rz(yaw) Ry(pitch) Rx(roll): without it every scan is turned 90 degrees on the map.
 - kiss-icp reads the coordinates as int16, so any coordinate beyond +63.8 m wraps to -264 m;
   NCLT's own read_vel_sync.py reads uint16, as lcdbench does (with the intensity byte).
 - rows with non-finite values are left out, and a scan without a ground-truth row within
@@ -36,9 +35,6 @@ from .poses import MIN_COVERAGE
 
 POINT = np.dtype([("x", "<u2"), ("y", "<u2"), ("z", "<u2"), ("intensity", "u1"), ("laser", "u1")])
 SCALE_M, OFFSET_M = 0.005, -100.0
-#: The Velodyne's pose on the body: x, y, z (m), roll, pitch, yaw (degrees).
-X_BODY_VEL = (0.002, -0.004, -0.957, 0.807, 0.166, -90.703)
-_FLIP = np.diag([1.0, -1.0, -1.0, 1.0])
 
 
 def read_velodyne_sync(path: Path) -> tuple[np.ndarray, int]:
@@ -66,22 +62,6 @@ def write_velodyne_sync(path: Path, pts: np.ndarray) -> np.ndarray:
     return read_velodyne_sync(path)[0]
 
 
-def body_to_velodyne() -> np.ndarray:
-    """The Velodyne's pose on the body (4x4), from X_BODY_VEL."""
-    from scipy.spatial.transform import Rotation
-
-    x, y, z, r, p, h = X_BODY_VEL
-    out = np.eye(4)
-    out[:3, :3] = Rotation.from_euler("ZYX", [h, p, r], degrees=True).as_matrix()
-    out[:3, 3] = [x, y, z]
-    return out
-
-
-def velodyne_in_flipped_body() -> np.ndarray:
-    """The extrinsic in kiss-icp's z-up frames: flip, extrinsic, flip."""
-    return _FLIP @ body_to_velodyne() @ _FLIP
-
-
 def read_ground_truth(path: Path) -> np.ndarray:
     """groundtruth_<date>.csv as (n, 7) rows with finite values (utime, x, y, z, roll, pitch, yaw)."""
     try:
@@ -94,7 +74,7 @@ def read_ground_truth(path: Path) -> np.ndarray:
 
 
 class NcltDataset(FieldDataset):
-    """NCLT dates (Velodyne HDL-32E scans, ground truth moved onto the Velodyne), kiss-icp's conventions."""
+    """NCLT dates (Velodyne HDL-32E scans in the body frame, the body's ground truth), kiss-icp's conventions."""
 
     name = "nclt"
     marker = "velodyne_sync"
@@ -122,6 +102,5 @@ class NcltDataset(FieldDataset):
         if len(keep) < max(2, MIN_COVERAGE * len(names)):
             raise DataError(f"{gt_file}: poses do not cover the scans: {len(keep)} of {len(names)} scans inside its time span")
         poses = poses[np.searchsorted(inside_idx, keep)]
-        lidar = poses @ velodyne_in_flipped_body()
-        return finish("nclt", sequence, files, scan_times, lidar, keep, read_velodyne_sync, [gt_file],
-                      self.opts, f"{gt_file.name} (body poses moved onto the Velodyne, nearest in time)", HDL32E)
+        return finish("nclt", sequence, files, scan_times, poses, keep, read_velodyne_sync, [gt_file],
+                      self.opts, f"{gt_file.name} (body poses, the frame of the velodyne_sync points, nearest in time)", HDL32E)
