@@ -39,8 +39,10 @@ from lcdbench.maps import MapBatch
 ROWS, COLS = 80, 360
 #: Magnitude below which a filter response is masked (the authors' 0.0001).
 MASK_EPS = 1e-4
-#: Queries per block of the shift estimate (bounds its (block, refs, 181) complex array).
-_QUERY_BLOCK = 16
+#: Bytes of one block of the shift estimate's (181, queries, references) complex64 array.
+_BLOCK_BYTES = 64 * 2**20
+#: Signature sets kept by a LidarIris between distance calls (references and one query set).
+_CACHED_SETS = 2
 
 
 def iris_image(points: np.ndarray) -> np.ndarray:
@@ -142,31 +144,58 @@ class LidarIris(Descriptor):
 
     def initial_shifts(self, q_img: np.ndarray, r_img: np.ndarray) -> np.ndarray:
         """Per pair (nq, nr) the column shift s0 (0..359) with np.roll(query image, s0, axis=1)
-        best aligned to the reference image: the peak of their phase correlation at row
-        shift 0 (first peak on ties)."""
-        fq = np.fft.fft(np.fft.rfft(np.asarray(q_img, np.float64), axis=2), axis=1)
-        fr = np.fft.fft(np.fft.rfft(np.asarray(r_img, np.float64), axis=2), axis=1)
-        out = np.zeros((len(fq), len(fr)), np.int64)
-        for a in range(0, len(fq), _QUERY_BLOCK):
-            cross = fr[None, :] * np.conj(fq[a:a + _QUERY_BLOCK, None])  # (b, nr, 80, 181)
-            mag = np.abs(cross)
-            unit = np.divide(cross, mag, out=np.zeros_like(cross), where=mag > 0)
-            surface = np.fft.irfft(unit.sum(axis=2), n=COLS, axis=2)  # row shift 0: sum over row frequencies
-            out[a:a + _QUERY_BLOCK] = surface.argmax(axis=2)
+        best aligned to the reference image: the peak of their phase correlation at row shift 0
+        (first peak on ties). The normalised cross-power spectrum of a pair is the product of
+        the two unit spectra F / |F|, so its sum over row frequencies is, per column frequency,
+        one matrix product of all queries' unit spectra with all references'."""
+        def unit(img: np.ndarray) -> np.ndarray:  # (n, 80, 181) -> (181, n, 80) complex64
+            f = np.fft.fft(np.fft.rfft(np.asarray(img, np.float64), axis=2), axis=1)
+            mag = np.abs(f)
+            u = np.divide(f, mag, out=np.zeros_like(f), where=mag > 0)
+            return np.ascontiguousarray(u.transpose(2, 0, 1)).astype(np.complex64)
+
+        uq, ur = unit(q_img), unit(r_img)
+        nf, nq, nr = uq.shape[0], uq.shape[1], ur.shape[1]
+        out = np.zeros((nq, nr), np.int64)
+        if nq == 0 or nr == 0:
+            return out
+        urt = np.ascontiguousarray(ur.transpose(0, 2, 1))  # (181, 80, nr)
+        qb = max(1, min(nq, _BLOCK_BYTES // (nf * nr * 8)))
+        for a in range(0, nq, qb):
+            g = np.matmul(np.conj(uq[:, a:a + qb]), urt)  # (181, qb, nr): sum over row frequencies
+            surface = np.fft.irfft(g.transpose(1, 2, 0), n=COLS, axis=2)
+            out[a:a + qb] = surface.argmax(axis=2)
         return out
 
     def align(self, query: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Distance (nq, nr) and the column shift s of the query's signature that gives it."""
-        from .iris_hamming import hamming_search, pack_columns
+        from .iris_hamming import hamming_search
 
         qi, ri = self.images(query), self.images(ref)
         nq, nr = len(qi), len(ri)
         if nq == 0 or nr == 0:
             return np.zeros((nq, nr)), np.zeros((nq, nr), np.int64)
         s0 = self.initial_shifts(qi, ri)
-        (tq, mq), (tr, mr) = self.signature(qi), self.signature(ri)
-        return hamming_search(pack_columns(tq), pack_columns(mq), pack_columns(tr), pack_columns(mr), s0,
-                              int(self.conf["shift_window"]), tq.shape[1])
+        tq, mq, nbits = self._packed(qi)
+        tr, mr, _ = self._packed(ri)
+        return hamming_search(tq, mq, tr, mr, s0, int(self.conf["shift_window"]), nbits)
+
+    def _packed(self, img: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+        """Packed bits and mask of the signatures of `img`, and the real bits a column; the
+        last few sets are kept (the streaming path asks for the same references block after
+        block), keyed by a digest of the images."""
+        from lcdbench.hashing import bytes_digest
+
+        from .iris_hamming import pack_columns
+
+        key = bytes_digest(np.ascontiguousarray(img).tobytes(), str(img.shape).encode())
+        cache = self.__dict__.setdefault("_signatures", {})
+        if key not in cache:
+            t, m = self.signature(img)
+            if len(cache) >= _CACHED_SETS:
+                cache.pop(next(iter(cache)))
+            cache[key] = (pack_columns(t), pack_columns(m), t.shape[1])
+        return cache[key]
 
     def _distance(self, query: np.ndarray, ref: np.ndarray) -> np.ndarray:
         return self.align(query, ref)[0]

@@ -143,3 +143,29 @@ def test_features_round_trip_and_empty_frames() -> None:
 def test_bad_conf(conf: dict) -> None:
     with pytest.raises(ConfigError):
         LidarIris(conf)
+
+
+def test_filters() -> None:
+    """One-sided log-Gabor: no DC, nothing above 180 columns^-1, 1 at the centre frequency
+    (360 / 18 = 20 for the first scale)."""
+    f = LidarIris().filters
+    assert f.shape == (4, 360) and (f[:, 0] == 0).all() and (f[:, 181:] == 0).all()
+    assert f[0, 20] == 1.0 and f[0].argmax() == 20
+
+
+def test_hamming_search_window_edges() -> None:
+    """The reference is the query turned by s0 + 2 (found, distance 0) or s0 + 3 (outside the
+    window); masked bits never count."""
+    from lcdbench.descriptors.iris_hamming import hamming_search, pack_columns
+
+    rng = np.random.default_rng(3)
+    t = rng.random((1, 70, 360)) < 0.5
+    m = np.zeros_like(t)
+    m[0, :5] = True
+    packed = [pack_columns(x) for x in (t, m)]
+    for turn, found in ((12, True), (13, False), (6, True), (5, False)):
+        ref = np.roll(t, turn, axis=2)
+        ref[0, :5] = ~ref[0, :5]  # differences under the mask only
+        d, s = hamming_search(*packed, pack_columns(ref), pack_columns(np.roll(m, turn, axis=2)),
+                              np.array([[10 if turn > 8 else 8]]), 2, 70)
+        assert (d[0, 0] == 0.0) == found and (s[0, 0] == turn) == found, (turn, d, s)

@@ -132,6 +132,20 @@ def test_grid_average_and_bins() -> None:
     ctx = sc.polar_context(ring)
     assert ctx[19, 0] == pytest.approx(5.0) and np.count_nonzero(ctx) == 1
     assert not sc.polar_context(ring[:4]).any()  # 4 points: noise
+    north = np.array([[0.0, 10.0 + 0.1 * k, 2.0] for k in range(5)])  # azimuth exactly 90: ceil(90 / 6) - 1 = 14
+    assert sc.polar_context(north)[2, 14] == pytest.approx(2.0)
+
+
+def test_cartesian_bins() -> None:
+    """sign(v) * floor(|v| / unit) + bins // 2: the central bins span (-unit, unit); outside the
+    open ranges, or on an axis, a point is dropped; a bin is max(0, highest z)."""
+    cc = ScanContextPPCart()
+    pts = np.array([[3.0, 3.0, 1.0], [-3.0, -3.0, 2.0], [-3.0, 1.0, -4.0], [3.0, 50.0, 9.0], [101.0, 1.0, 9.0],
+                    [0.0, 5.0, 9.0], [99.0, -39.0, 3.0]])
+    img = cc.cart_context(pts)
+    assert img[20, 21] == 1.0 and img[20, 19] == 2.0 and img[39, 1] == 3.0
+    assert img[20, 20] == 0.0  # only a negative height there
+    assert np.count_nonzero(img) == 3
 
 
 def test_rotation_invariance() -> None:

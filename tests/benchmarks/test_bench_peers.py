@@ -1,4 +1,4 @@
-"""Peer descriptors (Scan Context, M2DP): inference ms/frame and the Scan Context distance matrix.
+"""Peer descriptors (Scan Context, M2DP, Scan Context++, LiDAR-Iris): inference ms/frame and the Scan Context distance matrix.
 
 Inference runs on map-like frames (the `points` input: centres of 0.5 m occupied cells within
 30 m, about 10k per frame like the simulator's local maps) and, where ../shared/kitti is present, on raw HDL-64E scans
@@ -13,12 +13,16 @@ import numpy as np
 import pytest
 
 from lcdbench.descriptors.m2dp import M2DP
+from lcdbench.descriptors.lidar_iris import LidarIris
 from lcdbench.descriptors.scancontext import ScanContext
+from lcdbench.descriptors.scancontext_pp import ScanContextPP, ScanContextPPCart
 from lcdbench.maps import MapBatch
 
 FRAMES = 16
 KITTI_VELO = Path(__file__).resolve().parents[2].parent / "shared" / "kitti" / "sequences" / "00" / "velodyne"
 DESCRIPTORS = {"scancontext": ScanContext, "m2dp": M2DP}
+#: Peers that read the raw scan only (no `points` input).
+SCAN_PEERS = {"scancontext-pp": ScanContextPP, "scancontext-pp-cc": ScanContextPPCart, "lidar-iris": LidarIris}
 
 
 def _batch(clouds: list[np.ndarray]) -> MapBatch:
@@ -75,10 +79,10 @@ def test_bench_describe_maps(benchmark, map_batch: MapBatch, name: str) -> None:
         benchmark.extra_info["ms_per_frame"] = benchmark.stats.stats.mean * 1000 / n
 
 
-@pytest.mark.parametrize("name", sorted(DESCRIPTORS))
+@pytest.mark.parametrize("name", sorted({**DESCRIPTORS, **SCAN_PEERS}))
 def test_bench_describe_kitti_scans(benchmark, kitti_batch: MapBatch, name: str) -> None:
     """Features of 4 raw KITTI scans, the `scan` input (ms/frame = mean / 4)."""
-    desc = DESCRIPTORS[name]()
+    desc = {**DESCRIPTORS, **SCAN_PEERS}[name]()
     feats = benchmark(desc.describe, kitti_batch)
     n = len(kitti_batch)
     assert feats.shape[0] == n
@@ -96,3 +100,16 @@ def test_bench_scancontext_distance(benchmark, candidates: int) -> None:
     sc = ScanContext({"ring_key_candidates": candidates})
     d = benchmark.pedantic(sc.distance, args=(feats, feats), rounds=3, iterations=1, warmup_rounds=1)
     assert d.shape == (2000, 2000) and float(np.abs(np.diag(d)).max()) < 1e-4
+
+
+def test_bench_lidar_iris_distance(benchmark) -> None:
+    """LiDAR-Iris distance matrix 256 x 256 (every pair: phase-correlation shift, then the
+    Hamming search over 5 turns); ms per pair in extra_info. The warm-up round compiles the
+    numba kernel the first time."""
+    li = LidarIris()
+    scans = MapBatch.from_scans(*[_map_frame(i) for i in range(256)])
+    feats = li.describe(scans)
+    d = benchmark.pedantic(li.distance, args=(feats, feats), rounds=3, iterations=1, warmup_rounds=1)
+    assert d.shape == (256, 256) and float(np.abs(np.diag(d)).max()) < 1e-6
+    if benchmark.stats is not None:
+        benchmark.extra_info["ms_per_pair"] = benchmark.stats.stats.mean * 1000 / 256**2
