@@ -151,7 +151,7 @@ def test_unknown_sequence_and_sequences_listed(name: str, few: Frames, tmp_path:
 
 
 def test_unposed_scans_are_dropped_and_counted(few: Frames, tmp_path: Path) -> None:
-    # KITTI-360 lists poses only for frames the vehicle moved in
+    # KITTI-360's poses.txt does not list every frame
     spec, scans = WRITERS["kitti360"](tmp_path / "k360", few, posed=slice(2, None))
     seq = registry.create_dataset(spec).open("00")
     assert len(seq) == 4 and seq.notes["unposed_scans"] == 2

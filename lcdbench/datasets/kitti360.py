@@ -9,8 +9,8 @@ TPAMI 2022). kiss-icp has no KITTI-360 reader, so this one is lcdbench's own:
     ROOT/calibration/calib_cam_to_velo.txt                    camera 0 -> Velodyne (3x4)
 
 The LiDAR's pose is T_world_imu @ T_imu_cam0 @ inv(T_velo_cam0) (the devkit's composition).
-poses.txt lists only the frames the vehicle moved in: the other scans get no pose and are
-dropped and counted (`unposed_scans`); a listed frame without its scan is an error.
+poses.txt does not list every frame: the scans it leaves out get no pose and are dropped and
+counted (`unposed_scans`); a listed frame without its scan is an error.
 """
 
 from __future__ import annotations
