@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import DataError
-from .kissicp import (ALPHA_PRIME, COMMON_DOCS, COMMON_OPTIONS, FieldDataset, FieldSequence, finish, kiss_reader,
+from .kissicp import (ALPHA_PRIME, COMMON_OPTIONS, FieldDataset, FieldSequence, finish, kiss_reader,
                       name_times, need, read_records)
 
 POINT = np.dtype([(n, "<f4") for n in ("x", "y", "z", "intensity", "laser", "time")])
