@@ -162,6 +162,10 @@ def staleness(cell: Cell) -> str | None:
         return "missing"
     if not (Path(cell.out_dir) / "arrays.npz").exists():
         return "missing"
+    from .result import SCHEMA_VERSION
+
+    if got.info.get("schema_version") != SCHEMA_VERSION:  # older results lack metrics added since
+        return f"stale: schema_version {got.info.get('schema_version')} (now {SCHEMA_VERSION}: metrics added since)"
     want, fields = wanted_fingerprint(cell)
     if got.info.get("fingerprint") == want:
         return None

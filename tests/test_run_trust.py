@@ -134,6 +134,10 @@ def test_staleness_on_weights_identity_version_and_missing_arrays(tmp_path: Path
         why = bench.staleness(cell)
         assert {"descriptor_code", "matcher_code", "dataset_code"} <= set(why.split(": ")[1].split(", "))
     assert bench.staleness(cell) is None
+    result = json.loads((Path(cell.out_dir) / "result.json").read_text())
+    (Path(cell.out_dir) / "result.json").write_text(json.dumps({**result, "schema_version": 1}))
+    assert bench.staleness(cell) == "stale: schema_version 1 (now 2: metrics added since)"
+    (Path(cell.out_dir) / "result.json").write_text(json.dumps(result))
     (Path(cell.out_dir) / "arrays.npz").unlink()
     assert bench.staleness(cell) == "missing"
 
@@ -262,7 +266,8 @@ def test_bench_ends_with_every_cells_numbers(tmp_path: Path) -> None:
         label, status, ap, strict, f1 = [c.strip() for c in row.strip("|").split("|")]
         (folder,) = (tmp_path / "sim").glob(label + "__*")  # the digest of -s / -n follows the label
         m = Result.load(folder, arrays=False).metrics
-        assert status == "now" and ap == f"{m['average_precision']:.3f}" and f1 == f"{m['max_f1']:.3f}"
+        assert status == "now" and ap == f"{m['average_precision']['paper']:.3f}"
+        assert f1 == f"{m['max_f1']['paper']:.3f}"
         assert strict == f"{100 * m['recall_at_100p']['strict']:.1f}%"
     again = CliRunner().invoke(cli, args)
     assert again.output.count("| before ") == 2

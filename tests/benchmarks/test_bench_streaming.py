@@ -121,7 +121,9 @@ def test_prefilter_accuracy_vs_exact(benchmark, files, tmp_path: Path) -> None:
         "exact_recall_at_100p_strict": exact["metrics"]["recall_at_100p"]["strict"],
         "prefilter_recall_at_100p_strict": got["pf"]["metrics"]["recall_at_100p"]["strict"],
     })
-    assert abs(exact["metrics"]["max_f1"] - got["pf"]["metrics"]["max_f1"]) < 0.1
+    from lcdbench.metrics import metric_value
+
+    assert abs(metric_value(exact["metrics"], "max_f1") - metric_value(got["pf"]["metrics"], "max_f1")) < 0.1
 
 
 @pytest.mark.parametrize("n", SIZES)
