@@ -79,7 +79,7 @@ def _cut(path: Path, n: int = 1) -> None:
     path.write_text("".join(lines[:-n]))
 
 
-def _first_scan(root: Path, pattern: str) -> Path:
+def _third_scan(root: Path, pattern: str) -> Path:
     return sorted(root.rglob(pattern))[2]
 
 
@@ -87,10 +87,10 @@ def _first_scan(root: Path, pattern: str) -> Path:
 DAMAGES = [
     ("mulran", lambda r: (r / "00" / "global_pose.csv").unlink(), "global_pose.csv: missing MulRan poses file"),
     ("mulran", lambda r: _shift_csv(r / "00" / "global_pose.csv", 10**10), "poses do not cover the scans: 0 of 6"),
-    ("mulran", lambda r: _truncate(_first_scan(r, "*.bin"), 15), "is not a multiple of 16 (truncated scan?)"),
+    ("mulran", lambda r: _truncate(_third_scan(r, "*.bin"), 15), "is not a multiple of 16 (truncated scan?)"),
     ("nclt", lambda r: (r / "ground_truth" / "groundtruth_00.csv").unlink(), "groundtruth_00.csv: missing NCLT ground-truth"),
     ("nclt", lambda r: _cut(r / "ground_truth" / "groundtruth_00.csv", 6), "poses do not cover the scans: 2 of 6"),
-    ("nclt", lambda r: _truncate(_first_scan(r, "*.bin"), 7), "is not a multiple of 8 (truncated scan?)"),
+    ("nclt", lambda r: _truncate(_third_scan(r, "*.bin"), 7), "is not a multiple of 8 (truncated scan?)"),
     ("kitti360", lambda r: (r / "calibration" / "calib_cam_to_velo.txt").unlink(), "calib_cam_to_velo.txt: missing"),
     ("kitti360", lambda r: _drop_last_scan(r), "frame 5 has a pose but no scan"),
     ("kitti360", lambda r: _cut(r / "data_3d_raw" / "00" / "velodyne_points" / "timestamps.txt"), "5 timestamps but 6 scans"),
@@ -99,11 +99,11 @@ DAMAGES = [
     ("boreas", lambda r: _cut(r / "00" / "applanix" / "lidar_poses.csv"), "5 poses but 6 scans"),
     ("boreas", lambda r: _shift_first(r / "00" / "applanix" / "lidar_poses.csv", ",", 1, 10**6), "row 2 is at"),
     ("helipr", lambda r: _shift_first(r / "00" / "LiDAR_GT" / "global_Ouster_gt.txt", " ", 0, 10**9), "line 1 is at"),
-    ("boreas", lambda r: _truncate(_first_scan(r, "*.bin"), 23), "is not a multiple of 24 (truncated scan?)"),
+    ("boreas", lambda r: _truncate(_third_scan(r, "*.bin"), 23), "is not a multiple of 24 (truncated scan?)"),
     ("newer-college", lambda r: (r / "00" / "ground_truth" / "registered_poses.csv").unlink(), "missing Newer College"),
     ("newer-college", lambda r: _cut(r / "00" / "ground_truth" / "registered_poses.csv", 4), "2 of 6 scans have a pose"),
     ("helipr", lambda r: _cut(r / "00" / "LiDAR_GT" / "global_Ouster_gt.txt"), "5 poses but 6 scans"),
-    ("helipr", lambda r: _truncate(_first_scan(r, "*.bin"), 25), "is not a multiple of 26 (truncated scan?)"),
+    ("helipr", lambda r: _truncate(_third_scan(r, "*.bin"), 25), "is not a multiple of 26 (truncated scan?)"),
 ]
 
 
