@@ -1,5 +1,6 @@
-"""`lcdbench train`: BiGAN training (2D, 3D, synchronous Mix); the run itself is the BiGAN plugin's
-(lcdbench.descriptors.bigan.training_run)."""
+"""`lcdbench train`: BiGAN training (2D, 3D, synchronous Mix) and OverlapTransformer's; each run
+itself is its plugin's (lcdbench.descriptors.bigan.training_run,
+lcdbench.descriptors.overlaptransformer.training_run)."""
 
 from __future__ import annotations
 
@@ -7,11 +8,12 @@ import click
 
 from .. import defaults
 from ..descriptors.bigan.kinds import TRAINABLE
-from ._common import dataset_option
+from ..descriptors.overlaptransformer import NAME as OVERLAPTRANSFORMER
+from ._common import dataset_option, parse_settings
 
 
 @click.command("train")
-@click.option("--descriptor", "-d", required=True, type=click.Choice(TRAINABLE))
+@click.option("--descriptor", "-d", required=True, type=click.Choice((*TRAINABLE, OVERLAPTRANSFORMER)))
 @dataset_option
 @click.option("--sequences", default=defaults.TRAIN_SEQUENCES, show_default=True, help="Training sequences, e.g. 01-08 or 01,02.")
 @click.option("--epochs", type=int, default=None, help="Epochs (default: the model's).")
@@ -48,9 +50,13 @@ from ._common import dataset_option
               help="Train on a frozen training-set snapshot (the train_data.npz another run wrote) instead of --dataset.")
 @click.option("--export", "export_dir", type=click.Path(file_okay=False), default=None,
               help="Also write the encoder weights + metadata JSON here (e.g. descriptors/bigan/weights).")
+@click.option("--set", "settings", multiple=True, metavar="KEY=VALUE",
+              help="overlaptransformer only: a training setting (TrainConfig field, e.g. pos_num=6; arch.FIELD "
+                   "for a network size, e.g. arch.clusters=32), repeatable.")
 def command(descriptor, dataset, sequences, epochs, device, seed, out, batch_size, max_samples, no_augment,
             reweight, objective, lr, d_lr, lr_schedule, lr_final, grad_clip, cycle_weight, latent_cycle_weight,
-            gen_updates, width, d_floor, temperature, ess_min, w_cap, heldout_sequence, threads, data_file, export_dir) -> None:
+            gen_updates, width, d_floor, temperature, ess_min, w_cap, heldout_sequence, threads, data_file, export_dir,
+            settings) -> None:
     """Train a BiGAN descriptor; checkpoints each epoch and resumes after interruption.
 
     Rerunning the same command continues from the last checkpoint in --out. The training maps
@@ -62,16 +68,57 @@ def command(descriptor, dataset, sequences, epochs, device, seed, out, batch_siz
     import sys
     from pathlib import Path
 
-    from ..descriptors.bigan.training_run import run_training
-
     given = {"epochs": epochs, "batch_size": batch_size, "reweight": reweight, "objective": objective, "lr": lr,
              "d_lr": d_lr, "lr_schedule": lr_schedule, "lr_final": lr_final, "grad_clip": grad_clip, "w_cap": w_cap,
              "cycle_weight": cycle_weight, "latent_cycle_weight": latent_cycle_weight, "gen_updates": gen_updates,
              "width": width, "d_floor": d_floor, "temperature": temperature, "ess_min": ess_min}
+    if descriptor == OVERLAPTRANSFORMER:
+        _train_overlaptransformer(given, no_augment, settings, dataset, sequences, out, seed, device, max_samples,
+                                  heldout_sequence, threads, data_file, export_dir)
+        return
+    if settings:
+        from ..errors import ConfigError
+
+        raise ConfigError(f"--set applies to {OVERLAPTRANSFORMER} only; {descriptor} has options of its own")
+    from ..descriptors.bigan.training_run import run_training
+
     run_training(
         descriptor, dataset, sequences, out or Path(defaults.RESULTS_DIR) / "train" / descriptor,
         seed=seed, config={k: v for k, v in given.items() if v is not None}, device=device,
         max_samples=max_samples, augment=not no_augment, heldout_sequence=heldout_sequence, threads=threads,
         data_file=data_file, export_dir=export_dir, command="lcdbench " + shlex.join(sys.argv[1:]),
         say=lambda line: click.echo(line, err=True),
+    )
+
+
+def _train_overlaptransformer(given, no_augment, settings, dataset, sequences, out, seed, device, max_samples,
+                              heldout_sequence, threads, data_file, export_dir) -> None:
+    """`lcdbench train --descriptor overlaptransformer`: its own settings through --set, the
+    shared options as they are; BiGAN-only options are refused."""
+    import shlex
+    import sys
+    from pathlib import Path
+
+    from ..descriptors.overlaptransformer.training_run import run_training
+    from ..errors import ConfigError
+
+    bigan_only = sorted(k for k, v in given.items() if v is not None and k not in ("epochs", "lr"))
+    if bigan_only or no_augment:
+        flags = ", ".join("--" + k.replace("_", "-") for k in bigan_only + (["no_augment"] if no_augment else []))
+        raise ConfigError(f"{flags}: BiGAN options; {OVERLAPTRANSFORMER} takes --set KEY=VALUE (lcdbench train --help)")
+    config: dict = {}
+    arch: dict = {}
+    for key, value in parse_settings(settings, f"{OVERLAPTRANSFORMER} --set").items():
+        if key.startswith("arch."):
+            arch[key[5:]] = value
+        else:
+            config[key] = value
+    config.update({k: given[k] for k in ("epochs", "lr") if given[k] is not None})
+    if arch:
+        config["arch"] = {**config.get("arch", {}), **arch}
+    run_training(
+        dataset, sequences, out or Path(defaults.RESULTS_DIR) / "train" / OVERLAPTRANSFORMER, seed=seed,
+        config=config, device=device, max_samples=max_samples, heldout_sequence=heldout_sequence,
+        threads=threads, data_file=data_file, export_dir=export_dir,
+        command="lcdbench " + shlex.join(sys.argv[1:]), say=lambda line: click.echo(line, err=True),
     )
