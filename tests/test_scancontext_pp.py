@@ -197,3 +197,23 @@ def test_lateral_augmentation_meets_a_query_from_another_lane() -> None:
 def test_bad_conf(cls, conf: dict) -> None:
     with pytest.raises(ConfigError):
         cls(conf)
+
+
+@pytest.mark.parametrize("name", ["scancontext-pp", "scancontext-pp-cc", "lidar-iris"])
+def test_runs_through_lcdbench_run(tmp_path: Path, name: str) -> None:
+    """20 simulated frames of 00 under T0_R0 with the nearest matcher: the scan-input peers run
+    end to end and are saved with their configuration."""
+    import json
+
+    from click.testing import CliRunner
+
+    from lcdbench.cli import cli
+
+    out = tmp_path / "run"
+    res = CliRunner().invoke(cli, ["run", "--descriptor", name, "--protocol", "T0_R0", "--sequence", "00", "--frames",
+                                   "20", "--matcher", "nearest", "--out", str(out)])
+    assert res.exit_code == 0, res.output + repr(res.exception)
+    result = json.loads((out / "result.json").read_text())
+    assert result["descriptor"] == name and result["n_frames"] == {"00": 20}
+    assert result["descriptor_conf"] == registry.load("descriptor", name).default_conf
+    assert result["metrics"]["n_correct"] > 0
