@@ -218,3 +218,24 @@ def test_trajectory_codes_leave_out_queries_without_candidates(report: dict[str,
         assert len(t["code"]) == k.sum() == len(t["x"])
         assert all(c == "n" for c, skip in zip(t["code"], no_cand[k]) if skip)
         assert t["x"] == np.round(run.arrays["true_xy_yaw"][k][:, 0] * 10).astype(int).tolist()
+
+
+def test_sample_figures_are_reused_from_beside_the_report_never_drawn(tmp_path: Path) -> None:
+    def maker(out_dir: Path, runs: list) -> list[tuple[str, str]]:
+        (out_dir / "maps.png").write_bytes(b"not really a png")
+        return [("Sample local maps", "maps.png")]
+
+    def must_not_run(out_dir: Path, runs: list) -> list[tuple[str, str]]:
+        raise AssertionError("a report of compact runs drew a sample figure")
+
+    runs = tmp_path / "runs"
+    make_grid(runs, ("sad",), ("T1_R1",), seeds=1, matchers=("nearest",))
+    a = make_report([runs], tmp_path / "a" / "README.md", sample_figures=[maker], export=tmp_path / "c")
+    assert "](maps.png)" in a.read_text()
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "maps.png").write_bytes((tmp_path / "a" / "maps.png").read_bytes())
+    b = make_report([tmp_path / "c"], tmp_path / "b" / "README.md", sample_figures=[must_not_run])
+    assert b.read_bytes() == a.read_bytes()
+    # without the committed file the figure is left out (with a warning), not redrawn
+    c = make_report([tmp_path / "c"], tmp_path / "d" / "README.md", figures=True, sample_figures=[must_not_run])
+    assert "maps.png" not in c.read_text()

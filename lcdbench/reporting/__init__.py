@@ -67,10 +67,6 @@ def make_report(paths: list[str | Path], output: str | Path, fmt: str = "md", fi
 
     output = Path(output)
     runs, bound_runs = gather(paths)
-    if export is not None:
-        from .compact import export_compact
-
-        export_compact(runs + bound_runs, export)
     per_dataset = by_dataset(runs)
     bounds = {d: [b for b in bound_runs if dataset_of(b.info) == d] for d in per_dataset}
     long = long_table(runs + bound_runs)
@@ -115,8 +111,11 @@ def make_report(paths: list[str | Path], output: str | Path, fmt: str = "md", fi
         parts.append(part)
     made: list[tuple[str, str]] = []
     if draw:
-        for fn in sample_figures or []:
-            made += fn(output.parent, runs)
+        made = _sample_figures(paths, runs, output.parent, sample_figures or [])
+    if export is not None:
+        from .compact import export_compact
+
+        export_compact(runs + bound_runs, export, made)
     lines, front_tables, pages = render(runs, parts, made, notes=notes, report_command=command, families=families)
     if fmt == "latex":
         atomic_write_bytes(output, latex_document([("page-one", lines, front_tables)]
@@ -136,6 +135,23 @@ def make_report(paths: list[str | Path], output: str | Path, fmt: str = "md", fi
     log.info("wrote %s, %d appendix pages, %d figures", output, len(pages),
              len(made) + sum(len(p.figures) + len(p.sweep_figs) for p in parts))
     return output
+
+
+def _sample_figures(paths: list, runs: list[Result], out_dir: Path, makers: list[SampleFigure]) -> list[tuple[str, str]]:
+    """The sample figures: made by `makers` from runs with arrays (they need the dataset or the
+    weights); for compact runs only, the ones their export recorded (reporting.compact), reused
+    from `out_dir` where the files are, never redrawn."""
+    from .compact import recorded_samples
+
+    if any(r.arrays for r in runs):
+        return [f for fn in makers for f in fn(out_dir, runs)]
+    made = []
+    for caption, name in recorded_samples(paths):
+        if (out_dir / name).is_file():
+            made.append((caption, name))
+        else:
+            log.warning("sample figure %s recorded by the compact runs is not in %s: left out", name, out_dir)
+    return made
 
 
 #: Page one's length before the first appendix link, at most.

@@ -15,7 +15,9 @@ draw that the metrics do not hold (every list in query order, sequence by sequen
 - `through_seqslam` (upper-bound runs whose cap is below sections.CAP_SHOWN): the fraction of
   correct picks when the oracle's geometric distances go through SeqSLAM (ceiling.through_matcher).
 
-The upper-bound runs (reporting.ceiling) are exported as runs of their own (`upper_bound`), so a
+The marker also lists the report's sample figures (sample maps, reconstructions: they need the
+dataset and the weights); a report of the compact folder reuses those files from beside its
+output and never draws them. The upper-bound runs (reporting.ceiling) are exported as runs of their own (`upper_bound`), so a
 report built from a compact folder needs no arrays, no dataset and no weights. The report draws
 only from this: a report of the runs and a report of their compact export are the same bytes.
 """
@@ -202,9 +204,25 @@ def _dumps(obj: Any) -> bytes:
     return (json.dumps(_plain(obj), indent=1, allow_nan=False) + "\n").encode()
 
 
-def export_compact(runs: list[Result], out: str | Path) -> Path:
+def recorded_samples(paths: list[str | Path]) -> list[tuple[str, str]]:
+    """The sample figures (caption, file beside the report) recorded in the markers of the
+    compact folders among `paths`."""
+    out: list[tuple[str, str]] = []
+    for p in map(Path, paths):
+        marker = p / MARKER_FILE
+        if marker.is_file():
+            try:
+                out += [tuple(x) for x in json.loads(marker.read_text()).get("sample_figures", [])]
+            except (json.JSONDecodeError, UnicodeDecodeError, TypeError) as e:
+                raise DataError(f"{marker}: corrupt compact marker: {e}") from None
+    return list(dict.fromkeys(out))
+
+
+def export_compact(runs: list[Result], out: str | Path, samples: list[tuple[str, str]] | None = None) -> Path:
     """Write `runs` (upper-bound runs included, their curves attached) to the compact folder
-    `out`: a folder per run named by its dataset tag and run folder name."""
+    `out`: a folder per run named by its dataset tag and run folder name; the marker records
+    the report's sample figures (`samples`: caption, file), which a report of the folder reuses
+    from beside its output instead of drawing them."""
     from ..runconfig import dataset_tag
     from .collect import dataset_of, is_upper_bound
 
@@ -227,6 +245,7 @@ def export_compact(runs: list[Result], out: str | Path) -> Path:
         env = {k2: v for k2, v in r.to_json().items() if k2 not in _LOCAL_FIELDS}
         atomic_write_bytes(folder / CURVES_FILE, _dumps(curves_of(r)))
         atomic_write_bytes(folder / RESULT_FILE, _dumps(env))
-    atomic_write_bytes(out / MARKER_FILE, _dumps({**FORMAT, "runs": len(runs)}))
+    atomic_write_bytes(out / MARKER_FILE, _dumps({**FORMAT, "runs": len(runs),
+                                                  "sample_figures": [list(x) for x in samples or []]}))
     log.info("exported %d runs in compact form to %s", len(runs), out)
     return out

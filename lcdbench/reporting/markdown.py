@@ -84,6 +84,9 @@ def header(runs: list[Result], report_command: str | None = None) -> list[str]:
         ["dataset", ", ".join(f"{d} ({k})" for d, k in kinds.items())],
         ["sequences", " / ".join(seqs)],
         ["frames per sequence", " / ".join(", ".join(f"{k}: {v}" for k, v in (f or {}).items()) for f in frames)],
+        ["descriptors", ", ".join(lb.partition(" · ")[0] for lb in grid.order_rows([f"{r.info['descriptor']} · "
+                                                                                     for r in runs]))],
+        ["protocols", ", ".join(order_protocols([r.info["protocol"] for r in runs]))],
         ["matcher", ", ".join(map(str, _unique(runs, lambda r: r.info.get("matcher"))))],
         ["runs", str(len(runs))],
         ["lcdbench", ", ".join(sorted({str(v.get("lcdbench")) for v in versions}))],
