@@ -144,6 +144,6 @@ def test_trainable_descriptors_come_from_the_plugin():
     from lcdbench.descriptors.bigan.kinds import KINDS, TRAINABLE
 
     opt = next(p for p in command.params if p.name == "descriptor")
-    assert tuple(opt.type.choices) == TRAINABLE == tuple(KINDS)
+    assert tuple(opt.type.choices) == (*TRAINABLE, "overlaptransformer") and TRAINABLE == tuple(KINDS)
     r = CliRunner().invoke(cli, ["train", "-d", "mix-async", "--epochs", "1"])
     assert r.exit_code == 2
