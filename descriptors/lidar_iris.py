@@ -199,3 +199,22 @@ class LidarIris(Descriptor):
 
     def _distance(self, query: np.ndarray, ref: np.ndarray) -> np.ndarray:
         return self.align(query, ref)[0]
+
+    def row_distances(self, ref: np.ndarray):  # noqa: ANN201 - Descriptor.row_distances' type
+        """For the streaming matcher: the references' images and signatures made once, each
+        block of query rows compared with the first n of them (entry for entry `distance`)."""
+        from .iris_hamming import hamming_search
+
+        ri = self.images(ref)
+        tr, mr, nbits = self._packed(ri)
+
+        def rows(query: np.ndarray, n: int) -> np.ndarray:
+            qi = self.images(query)
+            if len(qi) == 0 or n == 0:
+                return np.zeros((len(qi), n), np.float32)
+            tq, mq, _ = self._packed(qi)
+            s0 = self.initial_shifts(qi, ri[:n])
+            d = hamming_search(tq, mq, tr[:n], mr[:n], s0, int(self.conf["shift_window"]), nbits)[0]
+            return d.astype(np.float32)
+
+        return rows

@@ -169,3 +169,13 @@ def test_hamming_search_window_edges() -> None:
         d, s = hamming_search(*packed, pack_columns(ref), pack_columns(np.roll(m, turn, axis=2)),
                               np.array([[10 if turn > 8 else 8]]), 2, 70)
         assert (d[0, 0] == 0.0) == found and (s[0, 0] == turn) == found, (turn, d, s)
+
+
+def test_row_distances_equal_the_matrix() -> None:
+    """The streaming path's blocks give the full distance entry for entry."""
+    li = LidarIris()
+    f = li.describe(MapBatch.from_scans(*[street_cloud(i) for i in range(6)]))
+    full = li.distance(f, f)
+    rows = li.row_distances(f)
+    np.testing.assert_array_equal(rows(f[2:5], 4), full[2:5, :4])
+    np.testing.assert_array_equal(rows(f[:1], 6), full[:1])
