@@ -46,8 +46,10 @@ def field_metrics(base: dict[str, Any], seed: int, old: bool) -> dict[str, Any]:
 
 
 def save_run(root: Path, descriptor: str, protocol: str, seed: int, matcher: str = "seqslam",
-             sequences: tuple[str, ...] = ("00", "10"), old: bool = False, dataset: str = "sim") -> Path:
-    """One fake run folder under `root`; returns it."""
+             sequences: tuple[str, ...] = ("00", "10"), old: bool = False, dataset: str = "sim",
+             descriptor_conf: dict[str, Any] | None = None) -> Path:
+    """One fake run folder under `root` (`descriptor_conf` e.g. {"weights": "untrained"});
+    returns it."""
     p = load_protocol(protocol).with_seed(seed)
     q = QUALITY.get(descriptor, 0.6) + (0.05 if matcher == "seqslam" else 0) - 0.2 * p.heading_rad
     rng = np.random.default_rng([seed, len(descriptor), len(matcher), int(100 * p.heading_rad), len(protocol)])
@@ -76,7 +78,7 @@ def save_run(root: Path, descriptor: str, protocol: str, seed: int, matcher: str
         metrics = field_metrics(lcd_metrics(a["score"], a["correct"], a["has_true_match"], a["pred_ref"] >= 0), seed,
                                 old)
     config = {"descriptor": descriptor, "protocol": p.to_dict(), "dataset": dataset, "sequences": list(sequences),
-              "matcher": matcher, "descriptor_conf": {}, "matcher_conf": {}, "mapper_conf": {}, "frames": N,
+              "matcher": matcher, "descriptor_conf": descriptor_conf or {}, "matcher_conf": {}, "mapper_conf": {}, "frames": N,
               "rotations": 1}
     info = {"schema_version": SCHEMA_VERSION, "lcdbench_version": "0.1.0",
             "created_utc": f"2026-01-0{seed + 1}T00:00:00+00:00",
@@ -88,7 +90,8 @@ def save_run(root: Path, descriptor: str, protocol: str, seed: int, matcher: str
             "command": "lcdbench bench --descriptors sad,2d,mix,scancontext --protocols paper,revisit"}
     timings = {"mapping_ms_per_frame": 2.0 + seed, "descriptor_ms_per_frame": 1.0 + len(descriptor) / 10,
                "matching_ms_total": 60.0, "stages_cached": [], "threads": 2, "describe_batch": 256}
-    folder = root / f"{descriptor}__{protocol}__{matcher}__seed{seed}"
+    tag = "__" + "_".join(f"{k}-{v}" for k, v in sorted(descriptor_conf.items())) if descriptor_conf else ""
+    folder = root / f"{descriptor}__{protocol}__{matcher}__seed{seed}{tag}"
     Result(info, metrics, per_seq, timings, a).save(folder)
     return folder
 

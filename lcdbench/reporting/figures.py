@@ -62,6 +62,16 @@ def family_chunks(labels: list[str], per_panel: int = MAX_SERIES - 1) -> list[tu
     return out
 
 
+def matcher_chunks(labels: list[str], per_panel: int = MAX_SERIES - 1) -> dict[str, list[tuple[str, list[str]]]]:
+    """Per matcher of `labels` (upper bound excluded), its family chunks (family_chunks): a row
+    of panels per matcher, a column per chunk."""
+    from .collect import ORACLE_LABEL
+
+    ordered = order_rows([x for x in labels if x != ORACLE_LABEL])
+    matchers = list(dict.fromkeys(lb.partition(" · ")[2] for lb in ordered))
+    return {m: family_chunks([lb for lb in ordered if lb.partition(" · ")[2] == m], per_panel) for m in matchers}
+
+
 def _style(label: str, i: int) -> dict:
     from .collect import ORACLE_LABEL
 
@@ -111,17 +121,18 @@ def pr_figures(runs: list[Result], out_dir: Path, simulated: bool, protocols: li
     x = np.array(RECALL_LEVELS)
     for p in order_protocols([r.info["protocol"] for r in runs if r.info["protocol"] in protocols]):
         by = _by_label(runs, p)
-        labels = [lb for lb in order_rows(list(by)) if lb != ORACLE_LABEL]
-        matchers = list(dict.fromkeys(lb.partition(" · ")[2] for lb in labels))
-        fams = list(dict.fromkeys(f for f, _ in family_chunks(labels)))
-        panel_rows = [(m, conv) for m in matchers for conv in ("paper", "strict")]
-        fig, axes = plt.subplots(len(panel_rows), len(fams), figsize=(3.6 * len(fams), 2.7 * len(panel_rows) + 1.8),
+        per_m = matcher_chunks(list(by))
+        ncol = max(len(c) for c in per_m.values())
+        panel_rows = [(m, conv) for m in per_m for conv in ("paper", "strict")]
+        fig, axes = plt.subplots(len(panel_rows), ncol, figsize=(3.6 * ncol, 3.3 * len(panel_rows) + 1.0),
                                  dpi=_DPI, squeeze=False, sharex=True, sharey=True)
-        for j, fam in enumerate(fams):
-            for i, (m, conv) in enumerate(panel_rows):
+        for i, (m, conv) in enumerate(panel_rows):
+            for j in range(ncol):
                 ax = axes[i][j]
-                mine = [lb for f, chunk in family_chunks([lb for lb in labels if lb.partition(" · ")[2] == m])
-                        if f == fam for lb in chunk]
+                if j >= len(per_m[m]):
+                    ax.axis("off")
+                    continue
+                fam, mine = per_m[m][j]
                 for k, lb in enumerate(mine + ([ORACLE_LABEL] if ORACLE_LABEL in by else [])):
                     y = _mean_curve(by[lb], conv)
                     if y is not None:
@@ -132,11 +143,10 @@ def pr_figures(runs: list[Result], out_dir: Path, simulated: bool, protocols: li
                 ax.set_title(f"{fam}: {m}, {conv} convention", fontsize=9)
                 if j == 0:
                     ax.set_ylabel("precision")
-                if i == len(panel_rows) - 1:
+                if conv == "strict":
                     ax.set_xlabel("recall")
-            handles, texts = axes[-2][j].get_legend_handles_labels()
-            axes[-1][j].legend(handles, texts, loc="upper center", bbox_to_anchor=(0.5, -0.22), fontsize=8,
-                               frameon=False)
+                    ax.tick_params(labelbottom=True)
+                    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=8, frameon=False, ncol=2)
         fig.suptitle(f"PR curves under {p}" + (" (SIMULATED)" if simulated else ""), fontsize=10)
         fig.tight_layout()
         name = _save(fig, out_dir, f"pr_{p}.png")
@@ -196,31 +206,27 @@ def recall_at_n_figures(agg, protos: list[str], out_dir: Path, simulated: bool) 
         sub = sub[sub[cols].notna().any(axis=1)]
         if sub.empty:
             continue
-        labels = order_rows(list(sub["descriptor"]))
-        matchers = list(dict.fromkeys(lb.partition(" · ")[2] for lb in labels))
-        chunks = family_chunks(labels, MAX_SERIES)
-        fams = list(dict.fromkeys(f for f, _ in chunks))
-        fig, axes = plt.subplots(len(matchers), len(fams), figsize=(3.6 * len(fams), 2.9 * len(matchers) + 1.6),
+        per_m = matcher_chunks(list(sub["descriptor"]), MAX_SERIES)
+        ncol = max(len(c) for c in per_m.values())
+        fig, axes = plt.subplots(len(per_m), ncol, figsize=(3.6 * ncol + 1.6, 2.9 * len(per_m) + 0.8),
                                  dpi=_DPI, squeeze=False, sharex=True, sharey=True)
         idx = sub.set_index("descriptor")
-        for i, m in enumerate(matchers):
-            for j, fam in enumerate(fams):
+        for i, (m, chunks) in enumerate(per_m.items()):
+            for j in range(ncol):
                 ax = axes[i][j]
-                k = 0
-                for f, chunk in chunks:
-                    for lb in chunk:
-                        if f != fam or lb.partition(" · ")[2] != m:
-                            continue
-                        ax.plot(range(len(RECALL_NS)), idx.loc[lb, cols].to_numpy(dtype=float), marker="o", ms=3,
-                                label=lb.partition(" · ")[0], **_style(lb, k))
-                        k += 1
+                if j >= len(chunks):
+                    ax.axis("off")
+                    continue
+                fam, chunk = chunks[j]
+                for k, lb in enumerate(chunk):
+                    ax.plot(range(len(RECALL_NS)), idx.loc[lb, cols].to_numpy(dtype=float), marker="o", ms=3,
+                            label=lb.partition(" · ")[0], **_style(lb, k))
                 ax.set_xticks(range(len(RECALL_NS)), [str(n) for n in RECALL_NS])
                 ax.set(ylim=(0, 1.02))
                 ax.grid(alpha=0.3)
                 ax.set_title(f"{fam}, {m}", fontsize=9)
-                if k:
-                    ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=7, frameon=False)
-                if i == len(matchers) - 1:
+                ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=7, frameon=False)
+                if i == len(per_m) - 1:
                     ax.set_xlabel("N")
                 if j == 0:
                     ax.set_ylabel("Recall@N")
