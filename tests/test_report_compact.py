@@ -239,3 +239,18 @@ def test_sample_figures_are_reused_from_beside_the_report_never_drawn(tmp_path: 
     # without the committed file the figure is left out (with a warning), not redrawn
     c = make_report([tmp_path / "c"], tmp_path / "d" / "README.md", figures=True, sample_figures=[must_not_run])
     assert "maps.png" not in c.read_text()
+
+
+def test_an_export_replaces_the_previous_one_and_never_writes_into_other_folders(tmp_path: Path) -> None:
+    from lcdbench.errors import DataError
+
+    runs = make_grid(tmp_path / "runs", ("sad", "mix"), ("T1_R1",), seeds=1, matchers=("nearest",))
+    make_report([runs], tmp_path / "a" / "r.md", figures=False, export=tmp_path / "c")
+    assert len(list((tmp_path / "c").rglob("result.json"))) == 3  # two runs and the bound
+    make_report([runs / "sad__T1_R1__nearest__seed0"], tmp_path / "a" / "r.md", figures=False, export=tmp_path / "c")
+    assert len(list((tmp_path / "c").rglob("result.json"))) == 2
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    with pytest.raises(DataError, match="not a compact runs folder"):
+        make_report([runs], tmp_path / "a" / "r.md", figures=False, export=tmp_path / "other")
+    assert (tmp_path / "other" / "notes.txt").read_text() == "mine"

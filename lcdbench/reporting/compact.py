@@ -27,6 +27,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import shutil
 import warnings
 from pathlib import Path
 from typing import Any
@@ -220,13 +221,20 @@ def recorded_samples(paths: list[str | Path]) -> list[tuple[str, str]]:
 
 def export_compact(runs: list[Result], out: str | Path, samples: list[tuple[str, str]] | None = None) -> Path:
     """Write `runs` (upper-bound runs included, their curves attached) to the compact folder
-    `out`: a folder per run named by its dataset tag and run folder name; the marker records
+    `out`, replacing the runs of an earlier export there (a non-empty folder that is not a
+    compact one is a DataError): a folder per run named by its dataset tag and run folder name; the marker records
     the report's sample figures (`samples`: caption, file), which a report of the folder reuses
     from beside its output instead of drawing them."""
     from ..runconfig import dataset_tag
     from .collect import dataset_of, is_upper_bound
 
     out = Path(out)
+    if out.is_dir() and any(out.iterdir()):
+        if not (out / MARKER_FILE).is_file():
+            raise DataError(f"{out}: not empty and not a compact runs folder (no {MARKER_FILE}); refusing to export "
+                            "into it")
+        for old in sorted(out.rglob(CURVES_FILE)):  # the previous export's runs: replaced, never mixed in
+            shutil.rmtree(old.parent)
     out.mkdir(parents=True, exist_ok=True)
     used: set[str] = set()
     for r in runs:
