@@ -112,6 +112,25 @@ class ViewScans:
     def _needs_own(self) -> bool:
         return self.source == "virtual" or any(k is None for k in self.sensor_of.values())
 
+    def _simulated(self, frames: range) -> dict[int, dict[bytes, tuple[np.ndarray, np.ndarray]]]:
+        """The scans simulated (or read from the scan cache) at the moved sensors of `frames`,
+        several at once where the reader allows it (`concurrent_points`)."""
+        from concurrent.futures import ThreadPoolExecutor
+
+        if self.simulate is None:
+            return {}
+        jobs = [(i, key, moved_pose(self.poses[i], self.true_vp[i], at[i])) for i in frames
+                for key, at in self.sensors.items()]
+        threads = kernel_threads(os.cpu_count() or 1) if getattr(self.sequence, "concurrent_points", False) else 1
+        t0 = time.perf_counter()
+        with ThreadPoolExecutor(max(1, threads)) as pool:
+            scans = list(pool.map(lambda job: self.simulate(job[0], job[2]), jobs))
+        self.simulate_s += time.perf_counter() - t0
+        out: dict[int, dict[bytes, tuple[np.ndarray, np.ndarray]]] = {}
+        for (i, key, pose), pts in zip(jobs, scans):
+            out.setdefault(i, {})[key] = (pts, pose)
+        return out
+
     def batch(self, frames: range) -> tuple[dict[str, MapBatch], float]:
         """The sets' `scan` input of `frames`, and the seconds spent making and moving scans
         (reading and simulating apart, see `simulate_s`)."""
@@ -122,15 +141,10 @@ class ViewScans:
         own = iter_points(self.sequence, frames, kernel_threads(os.cpu_count() or 1)) if self._needs_own() else None
         if self.source == "virtual" and frames.start != self._next:
             self._window.clear()  # not the next batch: start the local map afresh
+        simulated = self._simulated(frames)
         for i in frames:
             raw = next(own) if own is not None else None
-            taken: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
-            for key, at in self.sensors.items():
-                pose = moved_pose(self.poses[i], self.true_vp[i], at[i])
-                if self.simulate is not None:
-                    t0 = time.perf_counter()
-                    taken[key] = (self.simulate(i, pose), pose)
-                    self.simulate_s += time.perf_counter() - t0
+            taken = simulated.pop(i, {})
             t0 = time.perf_counter()
             if self.source == "virtual":
                 world = np.asarray(raw, np.float32).copy()
