@@ -9,18 +9,24 @@ from __future__ import annotations
 
 import numba as nb
 import numpy as np
+from numba.core import types
+from numba.extending import intrinsic
 
 from lcdbench.threads import kernel_threads, prefer_openmp_layer
 
 prefer_openmp_layer()
 
 
-@nb.njit(inline="always")
-def _popcount(x):  # pragma: no cover - compiled
-    x = x - ((x >> np.uint64(1)) & np.uint64(0x5555555555555555))
-    x = (x & np.uint64(0x3333333333333333)) + ((x >> np.uint64(2)) & np.uint64(0x3333333333333333))
-    x = (x + (x >> np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
-    return (x * np.uint64(0x0101010101010101)) >> np.uint64(56)
+@intrinsic
+def _popcount(typingctx, x):  # pragma: no cover - compiled
+    """LLVM's ctpop of a uint64 (one popcnt instruction where the CPU has it)."""
+    if x != types.uint64:
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.ctpop(args[0])
+
+    return types.uint64(types.uint64), codegen
 
 
 @nb.njit(parallel=True, cache=True, nogil=True)
@@ -35,12 +41,15 @@ def _search(tq, mq, tr, mr, s0, window, nbits, dist, shift):  # pragma: no cover
                 s = s0[i, j] + o
                 diff = 0
                 masked = 0
+                cq = (-s) % ncol  # query column (c - s) mod columns, stepped with c
                 for c in range(ncol):
-                    cq = (c - s) % ncol
                     for w in range(nw):
                         m = mq[i, cq, w] | mr[j, c, w]
                         masked += _popcount(m)
                         diff += _popcount((tq[i, cq, w] ^ tr[j, c, w]) & ~m)
+                    cq += 1
+                    if cq == ncol:
+                        cq = 0
                 total = nbits * ncol - masked
                 if total > 0:
                     d = diff / total
