@@ -107,6 +107,18 @@ def test_a_virtual_scan_drops_a_wall_hidden_behind_a_nearer_one() -> None:
     assert len(behind) > 10
 
 
+def test_a_sparse_near_wall_still_hides_what_stands_behind_it() -> None:
+    """Points 5 cm apart on a wall 3 m ahead are two pixels apart at 720 columns: each stands
+    for a 10 cm patch, so the far wall does not show through the gaps between them."""
+    near = _wall(3.0, -1.0, 1.0, -0.5, 0.5, 0.05)
+    far = _wall(20.0, -12.0, 12.0, -3.0, 3.0, 0.05)
+    got = virtual_scan(np.r_[near, far], np.eye(4), _beams())
+    at_far = got[np.abs(got[:, 0] - 20.0) < 0.01]
+    behind = (np.abs(at_far[:, 1]) < 20.0 * 0.9 / 3.0) & (np.abs(at_far[:, 2]) < 20.0 * 0.4 / 3.0)
+    assert behind.sum() == 0 and len(at_far) > 100
+    assert len(virtual_scan(np.r_[near, far], np.eye(4), _beams(), point_size_m=0.01)) > len(got)  # no splat: gaps
+
+
 def test_a_virtual_scan_keeps_the_nearest_point_of_a_pixel() -> None:
     pts = np.array([[10.0, 0.0, 0.0, 1.0], [10.5, 0.0, 0.0, 2.0], [-7.0, 0.0, 0.0, 3.0]])
     got = virtual_scan(pts, np.eye(4), _beams())
