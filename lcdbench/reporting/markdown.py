@@ -293,14 +293,15 @@ def appendix_pages(part: Part, families: dict[str, ProtocolFamily], prefix: str 
 
 
 def front_part(part: Part, families: dict[str, ProtocolFamily]) -> list[str]:
-    """Page one's tables of one dataset (reporting.front)."""
+    """Page one's tables of one dataset (reporting.front) and the protocols' caps."""
     from . import front
 
     lay = sections.layout(part.agg, part.protocols, families)
     ours = _ours(part)
     return (front.table1_side_by_side(part.agg, lay.plain, lay.main_protos, ours)
             + front.table3_side_by_side(part.runs, ours)
-            + front.revisit_summary(part.agg, lay.plain, lay.revisit_protos, ours))
+            + front.revisit_summary(part.agg, lay.plain, lay.revisit_protos, ours)
+            + sections.ceiling_section(part.agg, part.protocols, ours, part.seq_caps, summary=True))
 
 
 #: Page one's figures (by file-name prefix), in this order; every figure is on the figures page.

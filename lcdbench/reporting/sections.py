@@ -154,10 +154,11 @@ def robustness_section(agg, lay: Layout, sweep_figs: dict[str, tuple[str, str]],
 
 
 def ceiling_section(agg, protocols: dict[str, Protocol], ours: str,
-                    seq_caps: dict[str, list[float]] | None = None) -> list[str]:
+                    seq_caps: dict[str, list[float]] | None = None, summary: bool = False) -> list[str]:
     """The upper bound per protocol: its fraction of correct picks, the cap on the strict recall
     of a single-frame matcher, beside the best row's strict recall at 100% precision and, where
-    the cap is below 100%, the same geometric distances through SeqSLAM (`seq_caps`, per seed)."""
+    the cap is below 100%, the same geometric distances through SeqSLAM (`seq_caps`, per seed);
+    with `summary`, only the caps in a paragraph (page one)."""
     ora = agg[agg["descriptor"] == ORACLE_LABEL]
     if ora.empty:
         return []
@@ -188,6 +189,12 @@ def ceiling_section(agg, protocols: dict[str, Protocol], ours: str,
         cap += (" A sequence matcher is not capped alike: the same geometric distances (query viewpoint to true "
                 "reference position) through `seqslam` at its defaults pick a correct reference for "
                 + ", ".join(through) + " of the queries, because the noise is drawn independently per frame.")
+    if summary:
+        return ["## Protocol ceiling (upper bound)", "",
+                f"The **{ORACLE_LABEL}** row is not a method: it picks, frame by frame, the reference nearest "
+                "the viewpoint each query map was cut at (true poses), so its strict recall at 100% precision is the "
+                "most a single-frame matcher can reach under the protocol. " + cap + " Every protocol, the "
+                "definition and the best row beside it: appendix, protocol ceiling.", ""]
     return ["## Protocol ceiling (upper bound)", "",
             f"The **{ORACLE_LABEL}** row in every table is not a method: for each query it picks the candidate "
             "reference whose true position is nearest the viewpoint the query map was cut at, what a descriptor "
