@@ -37,6 +37,8 @@ def rot_z(points: np.ndarray, angle: float) -> np.ndarray:
 #: 1 - similarity by the loop reference below (ptcloud2polarcontext + sc_dist, no augmentation):
 #: 94-95, 94-198, and the turned 95 against 94.
 REFERENCE = {95: 0.14262513289207368, 198: 0.49020865053975127, "r": 0.13150116996239936}
+#: The same for the Cartesian context (ptcloud2cartcontext + sc_dist); "m": 95 moved 4 m along y.
+CART_REFERENCE = {95: 0.14056223362569453, 198: 0.6748132615782418, "m": 0.12949430654968674}
 
 
 # ---- the authors' algorithm, loop by loop (independent of the plugin) --------------------
@@ -82,6 +84,17 @@ def sc_dist(sc1, sc2):
     return 1 - best
 
 
+def cart_context(p, num_x=40, num_y=40, x_max=100.0, y_max=40.0, h=1.9):
+    p = downsample(p); p[:, 2] += h
+    xu, yu = 2 * x_max / num_x, 2 * y_max / num_y
+    img = np.zeros((num_x, num_y))
+    for x, y, z in p:
+        if x == 0 or y == 0 or not (-x_max < x < x_max) or not (-y_max < y < y_max): continue
+        u = int(np.sign(x) * np.floor(abs(x) / xu)) + num_x // 2 + 1
+        v = int(np.sign(y) * np.floor(abs(y) / yu)) + num_y // 2 + 1
+        if img[u - 1, v - 1] < z: img[u - 1, v - 1] = z
+    return img
+
 
 def test_registered_flags_and_docs() -> None:
     pc, cc = registry.create("descriptor", "scancontext-pp"), registry.create("descriptor", "scancontext-pp-cc")
@@ -107,14 +120,29 @@ def test_kitti_matches_the_reference_numbers(kitti_root: Path) -> None:
     assert da[0] == pytest.approx(REFERENCE[95], abs=2e-6) and da[1] < REFERENCE[198] - 1e-4
 
 
+def test_kitti_cartesian_matches_the_reference_numbers(kitti_root: Path) -> None:
+    s = kitti_scans(kitti_root)
+    moved = s[95].copy()
+    moved[:, 1] += 4.0
+    cc = ScanContextPPCart()
+    f = cc.describe(MapBatch.from_scans(s[94], s[95], s[198], moved))
+    d = cc.distance(f[:1], f[1:])[0]
+    assert d == pytest.approx([CART_REFERENCE[95], CART_REFERENCE[198], CART_REFERENCE["m"]], abs=2e-6)
+
+
 @pytest.mark.slow
 def test_reference_numbers_from_the_loops(kitti_root: Path) -> None:
-    """The pinned numbers, recomputed by the loop reference (about 10 s)."""
+    """The pinned numbers, recomputed by the loop references (about 20 s)."""
     s = kitti_scans(kitti_root)
     pc = {k: polar_context(v) for k, v in s.items()}
     for k, want in REFERENCE.items():
         assert sc_dist(pc[94], pc[k]) == pytest.approx(want, abs=1e-12)
     assert ScanContextPP().polar_context(_cloud(s[95])) == pytest.approx(pc[95].astype(np.float32), abs=1e-5)
+    s["m"] = s[95].copy()
+    s["m"][:, 1] += 4.0
+    cc = {k: cart_context(s[k]) for k in (94, 95, 198, "m")}
+    for k, want in CART_REFERENCE.items():
+        assert sc_dist(cc[94], cc[k]) == pytest.approx(want, abs=1e-12)
 
 
 def _cloud(scan: np.ndarray) -> np.ndarray:
