@@ -11,6 +11,7 @@ KINDS = {
     "features": ("features", "descriptor features of every viewpoint set (LCDBENCH_FEATURE_CACHE=0 turns it off)"),
     "rosbag_index": ("rosbag_index", "the cloud stamps of each ROS bag"),
     "odometry": ("odometry", "kiss-icp trajectories of poses=odometry"),
+    "truth": ("truth", "scan overlaps of the overlap ground-truth rule (revisit_ov*)"),
 }
 
 

@@ -15,7 +15,7 @@ PROTOCOL_NOTE = (
     "copy of its own frame seen from a perturbed viewpoint: dx and dy each uniform in [-t, t] metres, "
     "heading uniform in [-r, r] radians, drawn per frame from the protocol's seed. A match is correct "
     "within d_thresh_m of the query's true position. revisit: earlier frames outside the exclusion "
-    "window are the references (revisit_T{t}_R{r}: seen from perturbed viewpoints). Any T{t}_R{r}, revisit_d{d} "
+    "window are the references (revisit_T{t}_R{r}: seen from perturbed viewpoints). Any T{t}_R{r}, revisit_d{d}, revisit_ov{o} "
     "or revisit_T{t}_R{r} name works, not only the files listed. A family name runs all its protocols "
     "(bench --protocols sweep-heading); lcdbench report draws robustness curves for the sweeps."
 )

@@ -57,7 +57,7 @@ def xy_yaw_from_z_up(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return p[:, :2, 3].copy(), np.arctan2(p[:, 1, 0], p[:, 0, 0])
 
 
-def _point_to_polyline(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+def point_to_polyline(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
     """Distance of point q from segment a-b."""
     ab = b - a
     den = float(ab @ ab)
@@ -84,7 +84,7 @@ def revisit_pairs(xy: np.ndarray, yaw: np.ndarray, radius_m: float = RADIUS_M,
         j = int(js[np.argmin(np.linalg.norm(xy[js] - xy[i], axis=1))])
         planar = float(np.linalg.norm(xy[i] - xy[j]))
         segs = [(xy[k], xy[k + 1]) for k in (j - 1, j) if 0 <= k and k + 1 < i - exclude]
-        lateral = min([_point_to_polyline(xy[i], a, b) for a, b in segs], default=planar)
+        lateral = min([point_to_polyline(xy[i], a, b) for a, b in segs], default=planar)
         d = abs(float(np.angle(np.exp(1j * (yaw[i] - yaw[j])))))
         rows.append((i, j, planar, lateral, min(d, np.pi - d), d > np.pi / 2))
     if not rows:

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..simcheck.revisit_stats import RevisitStats, _point_to_polyline, summarize
+from ..simcheck.revisit_stats import RevisitStats, point_to_polyline, summarize
 from .ground_truth import GroundTruth
 
 
@@ -50,7 +50,7 @@ def nearest_partners(gt: GroundTruth, xy: np.ndarray, yaw: np.ndarray) -> dict[s
     first[1:] = p[order[1:], 0] != p[order[:-1], 0]
     sel = order[first]
     i, j, planar = p[sel, 0], p[sel, 1], d[sel]
-    lateral = np.array([min([_point_to_polyline(xy[a], xy[k], xy[k + 1]) for k in (b - 1, b) if 0 <= k < a - 1],
+    lateral = np.array([min([point_to_polyline(xy[a], xy[k], xy[k + 1]) for k in (b - 1, b) if 0 <= k < a - 1],
                             default=pl) for a, b, pl in zip(i, j, planar)])
     h = heading_difference(yaw, i, j)
     return {"i": i, "j": j, "planar": planar, "lateral": lateral.reshape(-1), "heading": np.minimum(h, np.pi - h),
