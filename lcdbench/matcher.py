@@ -15,6 +15,7 @@ import numpy as np
 
 from .errors import ConfigError, LcdError
 from .hashing import digest
+from .metrics import TOP_K  # references ranked per query in Matches.top_refs (at most): Recall@N's largest N
 
 
 @dataclass
@@ -42,8 +43,6 @@ def check_geometry(geometry: MatchGeometry | None, n_query: int, n_ref: int) -> 
                        f"distances {(n_query, n_ref)}")
 
 
-#: References ranked per query in `Matches.top_refs` (at most; fewer when there are fewer).
-TOP_K = 25
 
 
 @dataclass
@@ -65,7 +64,7 @@ def unmatched(n_query: int, n_ref: int) -> Matches:
 
 
 def top_k(n_ref: int) -> int:
-    """The width of `Matches.top_refs` for `n_ref` references."""
+    """The width of `Matches.top_refs` for `n_ref` references: min(TOP_K, n_ref)."""
     return min(TOP_K, max(0, int(n_ref)))
 
 
@@ -155,8 +154,13 @@ class Matcher(ABC):
     def _init(self, conf: dict[str, Any]) -> None:
         """Validate or precompute from the resolved conf."""
 
+    #: Whether the last `match` (or `stream_plan`) had a candidate mask: revisit protocols, where
+    #: the references are the query sequence's own earlier frames. Set before `_prepare`.
+    masked: bool = False
+
     def _prepare(self, geometry: MatchGeometry | None) -> None:
-        """Resolve anything that depends on where the frames are (called before each `_match`)."""
+        """Resolve anything that depends on where the frames are, or on `masked` (called
+        before each `_match`)."""
 
     def resolved(self) -> dict[str, Any]:
         """The parameters the last `match` actually used (e.g. windows converted to frames)."""
@@ -199,6 +203,7 @@ class Matcher(ABC):
             return unmatched(nq, dist.shape[1])
         if np.isnan(dist).any():
             raise LcdError(f"{self.name}: the distance matrix contains NaN")
+        self.masked = allowed is not None
         self._prepare(geometry)
         return self._checked(self._match(dist, allowed), nq, dist.shape[1])
 
@@ -227,12 +232,15 @@ class Matcher(ABC):
         """Whether this matcher has a streaming path (its class implements `_stream_plan`)."""
         return type(self)._stream_plan is not Matcher._stream_plan
 
-    def stream_plan(self, geometry: MatchGeometry | None, n_query: int, n_ref: int) -> StreamPlan | None:
+    def stream_plan(self, geometry: MatchGeometry | None, n_query: int, n_ref: int,
+                    masked: bool = False) -> StreamPlan | None:
         """Prepare a streamed match of an (n_query, n_ref) problem (as `match` does with the
-        geometry) and return what each block of queries needs; None: no streaming path."""
+        geometry; `masked`: some references are not candidates of some queries) and return what
+        each block of queries needs; None: no streaming path."""
         check_geometry(geometry, n_query, n_ref)
         if not self.can_stream():
             return None
+        self.masked = bool(masked)
         self._prepare(geometry)
         plan = self._stream_plan(n_query, n_ref)
         if plan is not None and min(plan.rows_before, plan.rows_after, plan.cols_after, plan.min_cols) < 0:

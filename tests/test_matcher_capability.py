@@ -116,6 +116,9 @@ def test_seqslam_plan_gives_its_resolved_windows() -> None:
     assert plan.offsets.shape[1] == 11 and (plan.offsets[:, 5] == 0).all()
     assert plan.cols_after == max(int(plan.offsets.max()), 3) and plan.min_cols == 7
     assert plan.contrast_window == 6 and plan.exclusion_frames == 2 and plan.exclusion_m == 5.0
-    causal = SeqSLAM({"ds": 8, "causal": True, "rwindow": 4, "score": "ratio"}).stream_plan(None, 50, 50)
+    causal = SeqSLAM({"ds": 8, "causal": True, "rwindow": 4, "score": "ratio", "reverse": False}).stream_plan(None, 50, 50)
     assert (causal.rows_before, causal.rows_after, causal.exclusion_m) == (8, 0, None)
     assert (causal.offsets[:, 8] == 0).all() and causal.offsets.min() < 0 == causal.offsets.max()
+    # reverse trajectories reach forward from the query's own frame
+    both = SeqSLAM({"ds": 8, "causal": True, "rwindow": 4, "score": "ratio"}).stream_plan(None, 50, 50, masked=True)
+    assert both.cols_after == both.offsets.max() > 0 and len(both.offsets) == 2 * len(causal.offsets)

@@ -45,8 +45,8 @@ def naive_seqslam(D, allowed=None, ds=10, vmin=0.8, vmax=1.2, vskip=0.1, R=10, r
     present = np.ones(nq, bool) if allowed is None else allowed.any(1)
     vs = [vmin + vskip * i for i in range(int(np.floor((vmax - vmin) / vskip + 1e-9)) + 1)]
     offs = [[int(np.floor(k * v + 1e-9)) for k in range(ds + 1)] for v in vs]
-    if reverse:  # velocity -v visits s - floor(k v): each forward trajectory mirrored
-        offs += [[-o for o in off] for off in offs]
+    if reverse:  # the velocities -vmax .. -vmin too
+        offs += [[int(np.floor(k * -v + 1e-9)) for k in range(ds + 1)] for v in vs]
     c = ds if causal else ds // 2
     half = rwindow // 2
     pred = np.full(nq, -1)
@@ -271,7 +271,7 @@ def test_windows_in_metres_give_openseqslam_frames_at_1m_spacing() -> None:
     rng = np.random.default_rng(3)
     D = rng.random((60, 60)).astype(np.float32)
     g = _line_geometry(60)
-    metres = SeqSLAM({"ds": "10m", "contrast_window": "10m", "rwindow": "10m", "score": "ratio"})
+    metres = SeqSLAM({"ds": "10m", "contrast_window": "10m", "rwindow": "10m", "score": "ratio", "reverse": False})
     a = metres.match(D, geometry=g)
     b = OpenSeqSLAM().match(D)
     np.testing.assert_array_equal(a.pred_ref, b.pred_ref)
@@ -487,16 +487,21 @@ def test_reverse_finds_a_planted_reverse_revisit_that_forward_misses() -> None:
     assert back.score[inner].min() > np.median(back.score[30:75])
 
 
-def test_reverse_trajectories_mirror_the_forward_ones() -> None:
+def test_reverse_searches_the_negated_velocities() -> None:
     fwd, both = (SeqSLAM({"ds": 8, "rwindow": 4, "score": "ratio", "reverse": r}) for r in (False, True))
     fwd.match(np.ones((20, 20), np.float32))
     both.match(np.ones((20, 20), np.float32))
-    rows = {tuple(r) for r in both.rel}
-    assert rows == {tuple(r) for r in fwd.rel} | {tuple(-r) for r in fwd.rel}
-    assert both.pad_left == both.pad_right == fwd.pad_right
-    with pytest.raises(ConfigError, match="reverse"):
-        SeqSLAM({"reverse": "yes"})
+    np.testing.assert_array_equal(both.velocities, np.concatenate([fwd.velocities, -fwd.velocities]))
+    k = np.arange(9)
+    back = {tuple(o - o[4]) for o in (np.floor(k * -v + 1e-9).astype(int) for v in fwd.velocities)}
+    assert {tuple(r) for r in both.rel} == {tuple(r) for r in fwd.rel} | back
+    assert all(r[0] > 0 > r[-1] for r in back)  # backwards through the references
+    assert (fwd.pad_left, fwd.pad_right, both.pad_left, both.pad_right) == (4, 5, 5, 5)
+    for bad in ("yes", 1, None):
+        with pytest.raises(ConfigError, match="reverse"):
+            SeqSLAM({"reverse": bad})
     assert registry.create("matcher", "openseqslam").conf["reverse"] is False
+    assert registry.create("matcher", "seqslam").conf["reverse"] == "auto"  # the matcher study's choice
 
 
 def test_forward_only_keeps_the_parameter_hash_of_before_the_option() -> None:
@@ -508,3 +513,24 @@ def test_forward_only_keeps_the_parameter_hash_of_before_the_option() -> None:
         before = {k: v for k, v in cls.default_conf.items() if k != "reverse"}
         assert cls({"reverse": False}).param_hash() == digest({"name": cls.name, "conf": before})
         assert cls({"reverse": True}).param_hash() != cls({"reverse": False}).param_hash()
+
+
+def test_auto_searches_backwards_only_with_a_candidate_mask() -> None:
+    """reverse 'auto': a revisit's candidate mask turns the reverse velocities on (the planted
+    reverse revisit is found, the same matches as reverse true); without a mask (a viewpoint
+    protocol) the matches are those of reverse false, bit for bit; resolved() says which."""
+    D, allowed, truth = _reverse_revisit()
+    conf = {"ds": 10, "contrast_window": 0, "rwindow": 4, "score": "ratio"}
+    auto = SeqSLAM({**conf, "reverse": "auto"})
+    for mask, want in ((allowed, True), (None, False)):
+        got = auto.match(D, mask)
+        same = SeqSLAM({**conf, "reverse": want}).match(D, mask)
+        np.testing.assert_array_equal(got.pred_ref, same.pred_ref)
+        np.testing.assert_array_equal(got.score, same.score)
+        np.testing.assert_array_equal(got.top_refs, same.top_refs)
+        assert auto.resolved()["reverse"] is want and "reverse" not in SeqSLAM({**conf, "reverse": want}).resolved()
+    inner = np.arange(85, 115)
+    assert (auto.match(D, allowed).pred_ref[inner] == truth[inner]).all()
+    # the streaming plan: backward trajectories (first frame after the anchor) only when masked
+    assert (SeqSLAM({**conf, "reverse": "auto"}).stream_plan(None, 120, 120, masked=True).offsets[:, 0] > 0).any()
+    assert (SeqSLAM({**conf, "reverse": "auto"}).stream_plan(None, 120, 120).offsets[:, 0] < 0).all()

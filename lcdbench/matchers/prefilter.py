@@ -206,7 +206,7 @@ def prefilter_match(matcher: Matcher, descriptor: Any, query: np.ndarray, ref: n
         raise no_trajectories("")
     if nq == 0 or nr == 0:
         return unmatched(nq, nr)
-    plan = matcher.stream_plan(geometry, nq, nr)
+    plan = matcher.stream_plan(geometry, nq, nr, exclusion is not None)
     if not isinstance(plan, TrajectoryPlan):
         raise no_trajectories("" if plan is None else " (its streaming path is already linear in memory)")
     if plan.contrast_window > 0:

@@ -13,10 +13,12 @@ Steps (OpenSeqSLAM: doContrastEnhancement, doFindMatches):
    the ds previous frames, for online loop closure). A trajectory with velocity v visits
    references s + floor(k v) for k = 0 .. ds (the offsets of OpenSeqSLAM); its cost is the
    sum of the enhanced values along it; velocities run vmin, vmin + vskip, .., vmax (those with
-   identical offsets are searched once). With `reverse` every forward trajectory is also
-   searched mirrored, references s - floor(k v) (velocity -v): a place revisited in the
-   opposite direction (KITTI 08, sim 08 and 10) is a trajectory backwards through the
-   references, which forward velocities never visit. A trajectory is named by its *anchor*,
+   identical offsets are searched once). With `reverse` the velocities -vmax .. -vmin are
+   searched too: a place revisited in the opposite direction (KITTI 08, sim 08 and 10) is a
+   trajectory backwards through the references, which forward velocities never visit.
+   `reverse = "auto"` (the default of `seqslam`) searches them when the match has a candidate
+   mask (revisit protocols: the references are the sequence's own past, revisited either way)
+   and not when it has none (viewpoint protocols: the query traversal is the reference one). A trajectory is named by its *anchor*,
    the reference it pairs with query q (k = c); the cost of anchor a is the minimum over
    velocities (both directions).
 3. **Match and score.** pred_ref = the anchor of least cost; `best` = that cost, `second` =
@@ -53,8 +55,16 @@ knew: sad under T1_R1 went from 59% recall at 100% precision without it to 0-12%
 sim-9, 70% and 0-33% on sim-11), and the ratio score with an exclusion of d_thresh_m. The study
 rerun on sim-11 (`reports/sim/matcher_study/`, test sequences; `matcher_study_train/`,
 training sequences) prefers longer sequences (80 m under viewpoint noise, 40-80 m under
-revisits, where `nearest` stays ahead); the defaults stay until the next report chooses again. `openseqslam` is the same matcher with
-OpenSeqSLAM's own frame-count defaults (10 / 10 / 10 frames, contrast on) and ratio score.
+revisits, where `nearest` stays ahead); the defaults stay until the next report chooses again.
+`reverse = "auto"` was chosen by `lcdbench study-matchers` on the training sequences 02, 05, 06
+and 08 (sim-11, 08 revisits in the opposite direction), full length, default windows: under
+`revisit` the reverse velocities raise Scan Context's strict recall at 100% precision from
+58.8% to 82.2% (max F1 0.913 to 0.972; `nearest` 92.2%, 0.972) and move mix (43.9% to 43.7%,
+0.889 to 0.893) and sad (34.9% to 34.4%, 0.837 both) by at most half a point, whose maps do not
+recognise a place seen the other way round; under `T1_R1` they would cost sad 5.1 points
+(55.8% to 50.7%) and mix 0.5, so viewpoint protocols (no candidate mask) search forward only.
+`openseqslam` is the same matcher with OpenSeqSLAM's own frame-count defaults (10 / 10 / 10
+frames, contrast on), ratio score and forward trajectories only.
 
 Differences from OpenSeqSLAM, all at the borders or in the candidate mask:
 
@@ -221,7 +231,7 @@ class SeqSLAM(Matcher):
         "rwindow": "10m",
         "score": "ratio_dthresh",
         "causal": False,
-        "reverse": False,
+        "reverse": "auto",
     }
     param_docs: dict[str, str] = {
         "ds": "sequence length: a query's window holds ds + 1 query frames; frames (integer) or metres of "
@@ -239,7 +249,8 @@ class SeqSLAM(Matcher):
         "causal": "true: the window is the query and the ds frames before it (online); false: centred on the "
                   "query (OpenSeqSLAM)",
         "reverse": "true: also search trajectories backwards through the references (velocities -vmax .. -vmin), "
-                   "which find places revisited in the opposite direction; false: forward only (OpenSeqSLAM)",
+                   "which find places revisited in the opposite direction; false: forward only (OpenSeqSLAM); "
+                   "'auto': true when a candidate mask is given (revisit protocols), else false",
     }
 
     hash_omit: dict[str, Any] = {"reverse": False}  # forward only, as before the parameter
@@ -255,18 +266,25 @@ class SeqSLAM(Matcher):
         vmin, vmax, vskip = number("vmin"), number("vmax"), number("vskip")
         if vmax < vmin:
             raise ConfigError(f"matcher 'seqslam': vmax ({vmax}) must be >= vmin ({vmin})")
-        for key in ("causal", "reverse"):
-            if not isinstance(conf[key], bool):
-                raise ConfigError(f"matcher 'seqslam': {key} must be true or false, got {conf[key]!r}")
+        if not isinstance(conf["causal"], bool):
+            raise ConfigError(f"matcher 'seqslam': causal must be true or false, got {conf['causal']!r}")
+        if not (isinstance(conf["reverse"], bool) or conf["reverse"] == "auto"):
+            raise ConfigError(f"matcher 'seqslam': reverse must be true, false or 'auto', got {conf['reverse']!r}")
         if conf["score"] not in SCORES:
             raise ConfigError(f"matcher 'seqslam': score must be one of {SCORES}, got {conf['score']!r}")
         n_v = int(np.floor((vmax - vmin) / vskip + 1e-9)) + 1
-        self.velocities = vmin + vskip * np.arange(n_v)
+        self._forward = vmin + vskip * np.arange(n_v)
+        self._directions(conf["reverse"] is True)
         self.score_kind = conf["score"]
         self._geometry = None
         self._resolved: dict[str, Any] = {}
         if all(frames is not None for frames, _ in self._windows.values()):
             self._setup({k: f for k, (f, _) in self._windows.items()})
+
+    def _directions(self, reverse: bool) -> None:
+        """The velocities searched: vmin .. vmax, and with `reverse` also -vmin .. -vmax."""
+        self.reverse = reverse
+        self.velocities = np.concatenate([self._forward, -self._forward]) if reverse else self._forward
 
     def _setup(self, frames: dict[str, int]) -> None:
         self.ds = int(frames["ds"])
@@ -275,8 +293,6 @@ class SeqSLAM(Matcher):
         k = np.arange(self.ds + 1)
         # Offsets floor(k v); the epsilon keeps products such as 5 * 1.2 from flooring to 5.
         offsets = np.floor(k[None, :] * self.velocities[:, None] + 1e-9).astype(np.int64)
-        if self.conf["reverse"]:  # each forward trajectory mirrored: velocity -v
-            offsets = np.concatenate([offsets, -offsets])
         offsets = np.unique(offsets, axis=0)  # velocities with identical trajectories: once
         self.centre = self.ds if self.conf["causal"] else self.ds // 2
         c = self.centre
@@ -296,6 +312,11 @@ class SeqSLAM(Matcher):
 
     def _prepare(self, geometry: MatchGeometry | None) -> None:
         self._geometry = geometry
+        reverse = self.masked if self.conf["reverse"] == "auto" else self.conf["reverse"]
+        if reverse != self.reverse:
+            self._directions(reverse)
+            if all(f is not None for f, _ in self._windows.values()):
+                self._setup({k: f for k, (f, _) in self._windows.items()})
         metres = {k: m for k, (f, m) in self._windows.items() if m is not None}
         if self.score_kind == "ratio_dthresh" and geometry is None:
             raise LcdError("seqslam: score 'ratio_dthresh' needs the frames' positions (match geometry)")
@@ -312,6 +333,8 @@ class SeqSLAM(Matcher):
             self._resolved["frame_spacing_m"] = round(spacing, 4)
         if self.score_kind == "ratio_dthresh":
             self._resolved["exclusion_m"] = round(self._exclusion_m(), 4)
+        if self.conf["reverse"] == "auto":
+            self._resolved["reverse"] = self.reverse
 
     def _exclusion_m(self) -> float:
         g = self._geometry

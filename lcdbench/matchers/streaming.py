@@ -294,7 +294,7 @@ def _stream_match(matcher: Matcher, source: RowSource, geometry: MatchGeometry |
     check_geometry(geometry, nq, nr)
     if nq == 0 or nr == 0:
         return unmatched(nq, nr)
-    plan = matcher.stream_plan(geometry, nq, nr)
+    plan = matcher.stream_plan(geometry, nq, nr, source.masked)
     if plan is None:
         raise _no_stream(matcher)
     present = source.present()
