@@ -207,7 +207,7 @@ def appendix_pages(part: Part, families: dict[str, ProtocolFamily], prefix: str 
                       "Percent; a false negative is a correct match rejected by the threshold")
         paper = _paper_table(paper_reference.RECALL_AT_100P, lay.plain, 100, 1)
         if paper and lay.main_protos:
-            out += [f"The paper's Table I, for comparison ({paper_reference.SOURCE}), percent:", "", paper, ""]
+            out += ["### The paper's Table I", "", f"For comparison ({paper_reference.SOURCE}), percent:", "", paper, ""]
         out += section("Recall at 100% precision, strict convention", "recall_strict", 100, 1,
                        "Percent; a false negative is any query with a true match not accepted correctly")
         out += section("ROC AUC (the paper's Fig. 7 as a table)", "roc_auc", 1, 3, "Area under the ROC curve")
@@ -258,7 +258,8 @@ def appendix_pages(part: Part, families: dict[str, ProtocolFamily], prefix: str 
         out = timing_section(part.runs, ours)
         paper = _paper_table(paper_reference.INFERENCE_MS, lay.plain, 1, 1)
         if paper:
-            out += [f"The paper's Table III, for comparison ({paper_reference.SOURCE}), ms per frame:", "", paper, ""]
+            out += ["### The paper's Table III", "", f"For comparison ({paper_reference.SOURCE}), ms per frame:", "",
+                    paper, ""]
         out += section("Matching time, ms per run", "matching_ms_total", 1, 0,
                        "Distance matrix plus matcher, all sequences of a run, on the CPUs of the timing table",
                        lay.plain, lay.main_protos + lay.revisit_protos)
