@@ -123,6 +123,8 @@ def test_retrieval_quality_by_hand() -> None:
     # query 0: 0.1 below 0.5 and 0.2: 2 of 2; query 1: 0.4 above 0.3, below 0.9: 1 of 2;
     # query 2: 0.7 above both: 0 of 2
     assert q["pos_above_neg"] == pytest.approx(3 / 6)
+    edge = retrieval_quality(np.array([[0.9, 0.1]]), xy[:1], np.array([[0.0, 0], [5.0, 0]]), 5.0, 25.0)
+    assert edge["recall_at_1"] == 1.0  # a reference exactly d_thresh away is a true match
     tie = retrieval_quality(np.array([[0.5, 0.5], [0.1, 0.2]]), xy[:2], xy[:2])
     assert tie["pos_above_neg"] == pytest.approx((0.5 + 0.0) / 2)
 
