@@ -126,6 +126,35 @@ class SequenceDistances:
     #: A descriptor that is its own matcher: its Matches (the run's matcher is not used; `dist`
     #: is empty, `describe_s` is the whole system's time).
     own_matches: Any = None
+    #: The loop ground truth of a revisit protocol whose rule needs the sequence (3D distance, a
+    #: seconds or metres exclusion, the overlap rule: lcdbench.truth.GroundTruth); None: the
+    #: protocol's own ground-plane rule.
+    truth: Any = None
+
+
+def sequence_distances(
+    seq: Sequence, protocol: Protocol, descriptor: Descriptor, mapper_conf: dict[str, Any] | None = None,
+    rotations: int = defaults.ROTATIONS, stream: bool = False,
+) -> SequenceDistances:
+    """Maps (cached), features (cached) and the query x reference distance matrix of one sequence.
+
+    With rotations = K > 1 (and a descriptor that is not rotation invariant) the queries are
+    described at their K headings (+ 2 pi k / K, cut in the mapping pass) and the distance is
+    Descriptor.rotation_distance over them (by default the minimum). With `stream` (and no
+    rotation search) no matrix is computed: `stream` of the result serves the distances by
+    blocks of query rows to the streaming matcher path. A revisit protocol whose ground truth
+    needs the sequence (Protocol.needs_sequence) gets its GroundTruth here, once."""
+    truth = protocol.ground_truth(seq) if protocol.needs_sequence else None
+    if truth is not None and (protocol.exclusion_s or protocol.exclusion_m):
+        stream = False  # the streaming rows know a frame exclusion only
+    sd = _sequence_distances(seq, protocol, descriptor, mapper_conf, rotations, stream, truth)
+    sd.truth = truth
+    return sd
+
+
+def _candidates(protocol: Protocol, n: int, truth: Any) -> np.ndarray | None:
+    """The candidate mask of a sequence: the ground truth's when it has one, else the protocol's."""
+    return truth.candidates() if truth is not None else protocol.candidates(n)
 
 
 def _feature_metas(seq: Sequence, descriptor: Descriptor, viewpoints: dict[str, np.ndarray],
@@ -225,9 +254,9 @@ def _describe_sets(seq: Sequence, descriptor: Descriptor, viewpoints: dict[str, 
     return {name: feats[name] for name in viewpoints}, spent, scan_cost, not todo, warm_s, simulate_s
 
 
-def sequence_distances(
+def _sequence_distances(
     seq: Sequence, protocol: Protocol, descriptor: Descriptor, mapper_conf: dict[str, Any] | None = None,
-    rotations: int = defaults.ROTATIONS, stream: bool = False,
+    rotations: int = defaults.ROTATIONS, stream: bool = False, truth: Any = None,
 ) -> SequenceDistances:
     """Maps (cached), features (cached) and the query x reference distance matrix of one sequence.
 
@@ -284,7 +313,7 @@ def sequence_distances(
     dropped = int(max([int(m.timing.get("dropped_points", 0) or 0) for m in sets.values()] or [0]))
 
     if descriptor.own_matcher:
-        return _own_matches(seq, protocol, descriptor, sets, viewpoints, xy_yaw, mapper_conf, timing=(
+        return _own_matches(seq, protocol, descriptor, sets, viewpoints, xy_yaw, mapper_conf, truth, timing=(
             scan_s, sets_in_pass, mapping_s, from_cache, dropped, cut_s, compile_s, cache_fill, mapping_wall_s))
     timed = TimedSequence(seq)
     sensor_at = {k: viewpoints["query"] for k in qkeys} if "query" in viewpoints and "scan" in descriptor.inputs else {}
@@ -327,7 +356,7 @@ def sequence_distances(
     query_vp = viewpoints.get("query", xy_yaw)
     geometry = MatchGeometry(xy_yaw[:, :2], query_vp[:, :2], protocol.d_thresh_m)
     return SequenceDistances(
-        seq.id, len(seq), xy_yaw, query_vp, dist, None if source is not None else protocol.candidates(len(seq)),
+        seq.id, len(seq), xy_yaw, query_vp, dist, None if source is not None else _candidates(protocol, len(seq), truth),
         geometry, scan_s, sets_in_pass, mapping_s, describe_s, n_described, distance_s, from_cache, dropped,
         K, argmin, cut_s, query_describe_s, source, feats_cached, compile_s, cache_fill, mapping_wall_s, query_scan,
     )
@@ -335,7 +364,7 @@ def sequence_distances(
 
 def _own_matches(seq: Sequence, protocol: Protocol, descriptor: Descriptor, sets: dict[str, Any],
                  viewpoints: dict[str, np.ndarray], xy_yaw: np.ndarray, mapper_conf: dict[str, Any] | None,
-                 timing: tuple) -> SequenceDistances:
+                 truth: Any, timing: tuple) -> SequenceDistances:
     """sequence_distances for a descriptor that is its own matcher: its matches of the query
     maps against the reference maps (viewpoint protocols) or of the sequence's maps in frame
     order (revisit), within the candidates the protocol allows."""
@@ -349,7 +378,7 @@ def _own_matches(seq: Sequence, protocol: Protocol, descriptor: Descriptor, sets
     noisy = "query" in viewpoints
     query = sets["query" if noisy else "ref"].batch(descriptor.inputs, descriptor.map_spec, res)
     ref = sets["ref"].batch(descriptor.inputs, descriptor.map_spec, res) if protocol.mode == "viewpoint" else None
-    allowed = protocol.candidates(n)
+    allowed = _candidates(protocol, n, truth)
     t0 = time.perf_counter()
     matches = descriptor.match_maps(query, ref, allowed)
     describe_s = time.perf_counter() - t0
@@ -422,14 +451,19 @@ def query_arrays(sd: SequenceDistances, protocol: Protocol, matches: Any) -> dic
     ranked references (`matches.top_refs`) also `top_refs` and `top_correct` (n, TOP_K), best
     first, -1 / False padded."""
     n = sd.n_frames
-    correct = protocol.is_correct(sd.xy_yaw, matches.pred_ref)
+    truth = getattr(sd, "truth", None)
+
+    def correct_of(pred: np.ndarray) -> np.ndarray:
+        return truth.is_correct(pred) if truth is not None else protocol.is_correct(sd.xy_yaw, pred)
+
+    correct = correct_of(matches.pred_ref)
     arrays = {
         "sequence": np.array([sd.seq_id] * n),
         "query_index": np.arange(n, dtype=np.int64),
         "pred_ref": matches.pred_ref,
         "score": matches.score,
         "correct": correct,
-        "has_true_match": protocol.true_matches(sd.xy_yaw),
+        "has_true_match": truth.has_true_match if truth is not None else protocol.true_matches(sd.xy_yaw),
         "has_candidate": _has_candidate(sd, protocol),
         "query_viewpoint": sd.query_viewpoint,
         "true_xy_yaw": sd.xy_yaw,
@@ -438,8 +472,7 @@ def query_arrays(sd: SequenceDistances, protocol: Protocol, matches: Any) -> dic
     if top is not None:
         top = _padded_top_refs(sd.seq_id, top, matches.pred_ref)
         arrays["top_refs"] = top
-        arrays["top_correct"] = np.stack([protocol.is_correct(sd.xy_yaw, top[:, k]) for k in range(top.shape[1])],
-                                         axis=1)
+        arrays["top_correct"] = np.stack([correct_of(top[:, k]) for k in range(top.shape[1])], axis=1)
     if sd.rotation_argmin is not None:
         arrays["rotation_argmin"] = _matched_rotation(sd, matches.pred_ref)
     return arrays
