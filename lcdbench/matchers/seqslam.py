@@ -56,8 +56,10 @@ sim-9, 70% and 0-33% on sim-11), and the ratio score with an exclusion of d_thre
 rerun on sim-11 (`reports/sim/matcher_study/`, test sequences; `matcher_study_train/`,
 training sequences) prefers longer sequences (80 m under viewpoint noise, 40-80 m under
 revisits, where `nearest` stays ahead); the defaults stay until the next report chooses again.
-`reverse = "auto"` was chosen by `lcdbench study-matchers` on the training sequences 02, 05, 06
-and 08 (sim-11, 08 revisits in the opposite direction), full length, default windows: under
+`reverse = "auto"` was chosen by `lcdbench study-matchers --descriptors sad,mix,scancontext
+--protocols revisit -s 02 -s 05 -s 06 -s 08` (and `--protocols T1_R1` for sad and mix; rows
+`seqslam ds=20m reverse=false|true`) on the training sequences (sim-11, full length; 08
+revisits in the opposite direction), default windows: under
 `revisit` the reverse velocities raise Scan Context's strict recall at 100% precision from
 58.8% to 82.2% (max F1 0.913 to 0.972; `nearest` 92.2%, 0.972) and move mix (43.9% to 43.7%,
 0.889 to 0.893) and sad (34.9% to 34.4%, 0.837 both) by at most half a point, whose maps do not
