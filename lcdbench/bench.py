@@ -121,7 +121,8 @@ def grid(
 ) -> list[Cell]:
     """Every cell of the grid (descriptor x protocol x seed x matcher x rotation count x map
     frame) with its run folder under `out/<dataset>/`, named as `lcdbench run` names it.
-    Protocols without noise (nothing for a seed to change) get one seed; a rotation-invariant
+    Protocols without noise (nothing for a seed to change) get one seed; a descriptor that is its
+    own matcher (MapClosures) gets one cell, under the first matcher; a rotation-invariant
     descriptor searches no rotations, so its cells for every K are the K = 1 cell (listed once)."""
     ks = [rotations] if isinstance(rotations, int) else list(rotations)
     frames_of_map = [map_frames] if isinstance(map_frames, str) else list(map_frames)
@@ -137,6 +138,8 @@ def grid(
             pk = p.with_seed(p.seed + k)
             for m in matchers:
                 for d in descriptors:
+                    if m != matchers[0] and getattr(registry.load("descriptor", d), "own_matcher", False):
+                        continue  # its own matcher: the same numbers under every matcher, one cell
                     for fr in frames_of_map:
                         pconf = () if fr == defaults.MAP_FRAME else (("frame", fr),)
                         for k in dict.fromkeys(effective_rotations(d, k) for k in ks):

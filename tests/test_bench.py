@@ -101,3 +101,13 @@ def test_failed_cell_is_reported_not_fatal(tmp_path: Path) -> None:
 
     listed = json.loads((tmp_path / "bench_failures.json").read_text())["failed"]
     assert listed == [{"cell": cells[0].label, "error": outcome.failed[cells[0].label]}]
+
+
+def test_a_descriptor_that_is_its_own_matcher_gets_one_cell(tmp_path: Path) -> None:
+    from lcdbench import registry
+
+    if "mapclosures" not in registry.names("descriptor"):
+        pytest.skip("mapclosures is not registered")
+    cells = bench.grid(["mapclosures", "sad"], expand_protocols("T1_R1"), 1, tmp_path, matcher=["seqslam", "nearest"])
+    assert [(c.descriptor, c.matcher) for c in cells] == [("mapclosures", "seqslam"), ("sad", "seqslam"),
+                                                          ("sad", "nearest")]
