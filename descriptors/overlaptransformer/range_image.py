@@ -1,6 +1,7 @@
 """The range image OverlapTransformer reads: one scan projected onto rows x columns.
 
-As in the authors' `range_projection` (OverlapNet's, with OverlapTransformer's 80 m): column
+As in the authors' `range_projection` (OverlapNet's, with OverlapTransformer's 80 m), and computed
+by the overlap rule's projection (lcdbench/truth/overlap.py, one place for it): column
 u = floor((1 - atan2(y, x) / pi) / 2 * cols), so column 0 is straight behind and the columns
 run clockwise seen from above; row v = floor((1 - (asin(z / r) - fov_down) / fov) * rows),
 clamped to the edge rows; points with range outside (0, max_range) are dropped; where several
@@ -46,24 +47,14 @@ class Projection:
 
 
 def range_image(points: np.ndarray, proj: Projection = Projection()) -> np.ndarray:
-    """The (rows, cols) float32 range image of one scan (m, >=3) in its sensor frame."""
-    p = np.asarray(points, np.float64)[:, :3]
-    r = np.sqrt((p * p).sum(1))
-    keep = (r > 0) & (r < proj.max_range_m)
-    p, r = p[keep], r[keep]
-    img = np.zeros((proj.rows, proj.cols), np.float32)
-    if len(r) == 0:
-        return img
-    up, down = np.radians(proj.fov_up_deg), np.radians(proj.fov_down_deg)
-    u = np.floor(0.5 * (1.0 - np.arctan2(p[:, 1], p[:, 0]) / np.pi) * proj.cols).astype(np.int64)
-    v = np.floor((1.0 - (np.arcsin(np.clip(p[:, 2] / r, -1.0, 1.0)) - down) / (up - down)) * proj.rows).astype(np.int64)
-    u = np.clip(u, 0, proj.cols - 1)
-    v = np.clip(v, 0, proj.rows - 1)
-    order = np.argsort(r, kind="stable")
-    flat = (v * proj.cols + u)[order]
-    cells, first = np.unique(flat, return_index=True)  # first in range order = the nearest point
-    img.reshape(-1)[cells] = r[order][first]
-    return img
+    """The (rows, cols) float32 range image of one scan (m, >=3) in its sensor frame (the
+    projection of lcdbench.truth.overlap, compiled, with empty pixels 0)."""
+    from lcdbench.truth.overlap import BeamModel
+    from lcdbench.truth.overlap import range_image as project
+
+    model = BeamModel("overlaptransformer", proj.fov_up_deg, proj.fov_down_deg, proj.rows, proj.cols, proj.max_range_m)
+    img = project(np.asarray(points)[:, :3], model)[0]
+    return np.maximum(img, np.float32(0.0))
 
 
 def range_images(scans: list[np.ndarray], proj: Projection = Projection()) -> np.ndarray:
