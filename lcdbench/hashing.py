@@ -25,3 +25,18 @@ def bytes_digest(*parts: bytes, length: int = 16) -> str:
 def file_digest(*paths: str | Path | None, length: int = 16) -> str:
     """Hex sha256 of the concatenated contents of the files (None entries skipped)."""
     return bytes_digest(*(Path(p).read_bytes() for p in paths if p is not None), length=length)
+
+
+def weights_hash(path: str | Path, train_hint: str) -> str:
+    """sha256 (first 16 hex digits) of a model's weights file; a WeightsError naming the file
+    when it is missing (with `train_hint`, how to make it) or unreadable."""
+    from .errors import WeightsError
+
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise WeightsError(f"{path}: weights file missing ({train_hint})") from None
+    except OSError as e:
+        raise WeightsError(f"{path}: cannot read weights file: {e}") from e
+    return bytes_digest(data)

@@ -104,6 +104,24 @@ def load_poses(path: str | Path, calib: str | Path | None = None, frame: str = "
     return load_trajectory(path, calib, frame).poses
 
 
+def external_run(label: str, protocol: Protocol, poses: Path, seq_id: str, matcher: str, matcher_conf: dict[str, Any],
+                 out_dir: str | Path | None, overwrite: bool) -> tuple[Any, Path]:
+    """The resolved configuration of a run of results computed elsewhere (`external:<name>` on a
+    poses file) and its run folder (default results/file-<poses>/external-<name>__...), checked:
+    a finished run there is an error unless `overwrite`."""
+    from .pipeline import check_out_dir
+    from .runconfig import ResolvedRun, RunConfig
+
+    config = RunConfig(descriptor=label, protocol=protocol, dataset=f"file:{poses}", sequences=(seq_id,),
+                       matcher=matcher, matcher_conf=matcher_conf)
+    resolved = ResolvedRun(config, 1, config.map_frame, (seq_id,))
+    out = resolved.run_dir() if out_dir is None else Path(out_dir)
+    if out_dir is None:
+        out = out.with_name(out.name.replace(":", "-"))
+    check_out_dir(out, overwrite)
+    return resolved, out
+
+
 def _distance_plugin(name: str) -> Descriptor:
     if name == DEFAULT_DISTANCE:
         return ExternalFeatures()
@@ -130,10 +148,9 @@ def score(features: str | Path, poses: str | Path, protocol: Protocol, matcher: 
     of each query's k nearest references (`lcdbench.matchers.prefilter`, approximate). `frame`:
     the poses' frame (see load_poses); with `overwrite` False a finished run in the folder is an
     error."""
-    from .pipeline import (SequenceDistances, sequence_metrics, check_measurable, check_out_dir, check_window, finish_run,
-                           match_sequence, query_arrays)
+    from .pipeline import (SequenceDistances, check_measurable, check_window, finish_run, match_sequence, query_arrays,
+                           sequence_metrics)
     from .provenance import plugin_code
-    from .runconfig import ResolvedRun, RunConfig
 
     features, poses = Path(features), Path(poses)
     ref, query = load_features(features)
@@ -156,16 +173,9 @@ def score(features: str | Path, poses: str | Path, protocol: Protocol, matcher: 
     stream = (streaming == "on" or (streaming == "auto" and n > defaults.STREAMING_FRAMES) or executor is not None
               or prefilter is not None)
     seq_id = sequence or poses.stem
-    label = f"external:{name or features.stem}"
-    config = RunConfig(descriptor=label, protocol=protocol, dataset=f"file:{poses}", sequences=(seq_id,),
-                       matcher=matcher, matcher_conf=dict(matcher_conf or {}))
-    resolved = ResolvedRun(config, 1, config.map_frame, (seq_id,))
-    if out_dir is None:
-        out = resolved.run_dir()
-        out = out.with_name(out.name.replace(":", "-"))
-    else:
-        out = Path(out_dir)
-    check_out_dir(out, overwrite)
+    resolved, out = external_run(f"external:{name or features.stem}", protocol, poses, seq_id, matcher,
+                                 dict(matcher_conf or {}), out_dir, overwrite)
+    config = resolved.config
 
     xy_yaw = pose_xy_yaw(T)
     check_measurable(seq_id, n, xy_yaw, protocol)

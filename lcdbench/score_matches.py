@@ -34,7 +34,6 @@ import csv
 import logging
 import zipfile
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -238,10 +237,8 @@ def score_matches(matches: str | Path, poses: str | Path, protocol: Protocol, ou
     from .frames import pose_xy_yaw
     from .hashing import file_digest
     from .matcher import Matches, MatchGeometry
-    from .pipeline import (SequenceDistances, check_measurable, check_out_dir, finish_run, query_arrays,
-                           sequence_metrics)
-    from .runconfig import ResolvedRun, RunConfig
-    from .score import load_trajectory
+    from .pipeline import SequenceDistances, check_measurable, finish_run, query_arrays, sequence_metrics
+    from .score import external_run, load_trajectory
 
     matches, poses = Path(matches), Path(poses)
     traj = load_trajectory(poses, calib, frame)
@@ -261,15 +258,9 @@ def score_matches(matches: str | Path, poses: str | Path, protocol: Protocol, ou
     check_measurable(seq_id, n, xy_yaw, protocol)
     pred_ref, score, top = load_matches(matches, protocol, n, frame_times, time_tol, lower_is_better)
 
-    label = f"external:{name or matches.stem}"
-    config = RunConfig(descriptor=label, protocol=protocol, dataset=f"file:{poses}", sequences=(seq_id,), matcher=MATCHER)
-    resolved = ResolvedRun(config, 1, config.map_frame, (seq_id,))
-    if out_dir is None:
-        out = resolved.run_dir()
-        out = out.with_name(out.name.replace(":", "-"))
-    else:
-        out = Path(out_dir)
-    check_out_dir(out, overwrite)
+    resolved, out = external_run(f"external:{name or matches.stem}", protocol, poses, seq_id, MATCHER, {}, out_dir,
+                                 overwrite)
+    config = resolved.config
     query_vp = protocol.query_viewpoints(xy_yaw, seq_id) if protocol.is_noisy else xy_yaw
     geometry = MatchGeometry(xy_yaw[:, :2], query_vp[:, :2], protocol.d_thresh_m)
     sd = SequenceDistances(seq_id=seq_id, n_frames=n, xy_yaw=xy_yaw, query_viewpoint=query_vp,

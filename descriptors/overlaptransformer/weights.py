@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from lcdbench.errors import ConfigError, WeightsError
-from lcdbench.hashing import bytes_digest
+from lcdbench.hashing import weights_hash
 
 #: Folder of the bundled weights (installed as package data).
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
@@ -31,16 +31,7 @@ def bundled_path() -> Path:
 
 def file_hash(path: str | Path) -> str:
     """sha256 (first 16 hex digits) of a weights file; WeightsError when it is missing."""
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise WeightsError(
-            f"{path}: weights file missing (train it with `lcdbench train --descriptor {NAME} --export DIR`)"
-        ) from None
-    except OSError as e:
-        raise WeightsError(f"{path}: cannot read weights file: {e}") from e
-    return bytes_digest(data)
+    return weights_hash(path, f"train it with `lcdbench train --descriptor {NAME} --export DIR`")
 
 
 def load_network(path: str | Path) -> tuple[Any, Any]:
