@@ -96,7 +96,8 @@ def _summary_table(cells: list, outcome: object) -> str:
     from ..tables import num, pct
 
     rows = [[label, status, num(ap), pct(strict), num(f1)] for label, status, ap, strict, f1, _ in summary_rows(cells, outcome)]
-    return tabulate(rows, headers=["cell", "result", "AP", "R@100P strict", "max F1"], tablefmt="github") + "\n"
+    return tabulate(rows, headers=["cell", "result", "AP", "R@100P strict", "max F1"], tablefmt="github",
+                    disable_numparse=True) + "\n"
 
 
 def _int_list(text: str, option: str) -> list[int]:

@@ -25,7 +25,9 @@ _DPI = 100
 MAX_WIDTH_PX = 2000
 MAX_SERIES = 8
 #: Descriptor families of the small multiples: family name -> base descriptors.
-FAMILIES = {"BiGAN (learned)": ("2d", "3d", "mix", "mix-async"), "hand-made": ("sad", "scancontext", "m2dp")}
+FAMILIES = {"BiGAN (learned)": ("2d", "3d", "mix", "mix-async"), "learned peers": ("overlaptransformer",),
+            "hand-made": ("sad", "scancontext", "scancontext-pp", "scancontext-pp-cc", "lidar-iris", "m2dp"),
+            "whole systems": ("mapclosures",)}
 OTHER_FAMILY = "other"
 #: PNG metadata without the matplotlib version, so a figure is the same bytes on any version.
 _META = {"Software": None}
