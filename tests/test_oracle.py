@@ -118,8 +118,8 @@ def test_report_bound_equals_a_run_under_the_oracle_matcher(tmp_path: Path) -> N
         assert np.array_equal(derived.arrays[k], real.arrays[k]), k
     # Recall@N needs the ranked references, which the report's derivation does not keep yet
     # (reporting/ceiling.oracle_arrays drops oracle_matches' top_refs)
-    assert {k: v for k, v in derived.metrics.items() if k != "recall_at_n"} == \
-        {k: v for k, v in real.metrics.items() if k != "recall_at_n"}
+    assert derived.metrics == real.metrics  # Recall@N included: the derived bound keeps the oracle's ranking
+    assert derived.metrics["recall_at_n"]["1"] == derived.metrics["recall_at_n"]["1"]  # defined, not NaN
     assert 0.3 < real.metrics["recall_at_100p"]["strict"] < 1.0  # T10 caps it well below 1
 
     out = make_report([tmp_path / "runs"], tmp_path / "r.json", fmt="json")

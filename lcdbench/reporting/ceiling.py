@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..matchers.oracle import oracle_matches
-from ..metrics import lcd_metrics
+from ..metrics import from_arrays
 from ..protocol import Protocol, load_protocol
 from ..result import Result
 from .collect import is_upper_bound
@@ -43,14 +43,24 @@ def oracle_arrays(protocol: Protocol, arrays: dict[str, np.ndarray]) -> dict[str
     """Per-query arrays of the oracle on the viewpoints of one run (sequence by sequence, in the
     run's order): the reference set is each sequence at its true poses, as in the pipeline."""
     seq = np.asarray(arrays["sequence"])
+    from ..metrics import TOP_K
+
     out: dict[str, list[np.ndarray]] = {k: [] for k in ("sequence", "query_index", "pred_ref", "score", "correct",
-                                                        "has_true_match", "query_viewpoint", "true_xy_yaw")}
+                                                        "has_true_match", "has_candidate", "top_refs", "top_correct",
+                                                        "query_viewpoint", "true_xy_yaw")}
     for s in dict.fromkeys(seq.tolist()):
         sel = np.nonzero(seq == s)[0]
         sel = sel[np.argsort(np.asarray(arrays["query_index"])[sel], kind="stable")]
         true = np.asarray(arrays["true_xy_yaw"], dtype=np.float64)[sel]
         vp = np.asarray(arrays["query_viewpoint"], dtype=np.float64)[sel]
-        m = oracle_matches(vp[:, :2], true[:, :2], protocol.candidates(len(sel)), true[:, :2])
+        allowed = protocol.candidates(len(sel))
+        m = oracle_matches(vp[:, :2], true[:, :2], allowed, true[:, :2])
+        top = np.full((len(sel), TOP_K), -1, np.int64)
+        if m.top_refs is not None:
+            top[:, : m.top_refs.shape[1]] = m.top_refs
+        out["top_refs"].append(top)
+        out["top_correct"].append(np.stack([protocol.is_correct(true, top[:, k]) for k in range(TOP_K)], axis=1))
+        out["has_candidate"].append(np.ones(len(sel), bool) if allowed is None else allowed.any(axis=1))
         out["sequence"].append(seq[sel])
         out["query_index"].append(np.asarray(arrays["query_index"])[sel])
         out["pred_ref"].append(m.pred_ref)
@@ -67,12 +77,8 @@ def _oracle_result(src: Result) -> Result:
     arrays = oracle_arrays(protocol, src.arrays)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # e.g. "every match is correct": the bound is often perfect
-        metrics = lcd_metrics(arrays["score"], arrays["correct"], arrays["has_true_match"], arrays["pred_ref"] >= 0)
-        per_seq = {}
-        for s in dict.fromkeys(arrays["sequence"].tolist()):
-            k = arrays["sequence"] == s
-            per_seq[s] = lcd_metrics(arrays["score"][k], arrays["correct"][k], arrays["has_true_match"][k],
-                                     arrays["pred_ref"][k] >= 0)
+        metrics = from_arrays(arrays)  # Recall@N too: the oracle ranks its references
+        per_seq = {s: from_arrays(arrays, s) for s in dict.fromkeys(arrays["sequence"].tolist())}
     keep = ("protocol", "seed", "dataset", "simulated", "sequences", "n_frames", "machine", "versions",
             "lcdbench_version", "git_commit", "created_utc", "schema_version")
     info = {k: src.info[k] for k in keep if k in src.info}
