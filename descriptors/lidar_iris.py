@@ -33,7 +33,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from lcdbench.descriptor import Descriptor
-from lcdbench.errors import ConfigError, LcdError
+from lcdbench.errors import LcdError
 from lcdbench.maps import MapBatch
 
 ROWS, COLS = 80, 360
@@ -81,17 +81,11 @@ class LidarIris(Descriptor):
     }
 
     def _init(self, conf: dict[str, Any]) -> None:
-        for key in ("nscale", "min_wavelength", "shift_window"):
-            v = conf[key]
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < (0 if key == "shift_window" else 1):
-                raise ConfigError(f"descriptor {self.name!r}: {key} must be a positive integer, got {v!r}")
-        for key in ("mult", "sigma_onf"):
-            try:
-                v = float(conf[key])
-            except (TypeError, ValueError):
-                raise ConfigError(f"descriptor {self.name!r}: {key} must be a number, got {conf[key]!r}") from None
-            if not np.isfinite(v) or v <= 0 or (key == "sigma_onf" and v == 1.0):
-                raise ConfigError(f"descriptor {self.name!r}: bad {key} {conf[key]!r}")
+        for key in ("nscale", "min_wavelength"):
+            self._int_param(key)
+        self._int_param("shift_window", 0)
+        self._number_param("mult", lambda v: v > 0)
+        self._number_param("sigma_onf", lambda v: v > 0 and v != 1.0)
         self.filters = self._filters()
 
     def _filters(self) -> np.ndarray:

@@ -89,8 +89,7 @@ class M2DP(Descriptor):
         for key, v in conf.items():
             if key in ("input", "sign_rule"):
                 continue
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ConfigError(f"descriptor {self.name!r}: {key} must be a positive integer, got {v!r}")
+            self._int_param(key)
         azimuths = np.linspace(-np.pi / 2, np.pi / 2, int(conf["num_azimuths"]))
         elevations = np.linspace(0.0, np.pi / 2, int(conf["num_elevations"]))
         az, el = np.meshgrid(azimuths, elevations, indexing="ij")  # azimuth-major rows

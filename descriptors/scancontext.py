@@ -84,12 +84,8 @@ class ScanContext(Descriptor):
 
     def _init(self, conf: dict[str, Any]) -> None:
         for key in ("num_rings", "num_sectors"):
-            v = conf[key]
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ConfigError(f"descriptor {self.name!r}: {key} must be a positive integer, got {v!r}")
-        k = conf["ring_key_candidates"]
-        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0:
-            raise ConfigError(f"descriptor {self.name!r}: ring_key_candidates must be an integer >= 0, got {k!r}")
+            self._int_param(key)
+        self._int_param("ring_key_candidates", 0)
         if conf["input"] not in CLOUD_INPUTS:
             raise ConfigError(f"descriptor {self.name!r}: input must be one of {list(CLOUD_INPUTS)}, got {conf['input']!r}")
         self.max_range = auto_range(conf["input"]) if conf["max_range"] == "auto" else conf["max_range"]

@@ -37,7 +37,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from lcdbench.errors import ConfigError, LcdError
+from lcdbench.errors import LcdError
 from lcdbench.maps import MapBatch
 
 from .scancontext import ScanContext
@@ -96,19 +96,11 @@ class ScanContextPP(ScanContext):
 
     def _init(self, conf: dict[str, Any]) -> None:
         for key in ("num_rings", "num_sectors", "min_points"):
-            v = conf[key]
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ConfigError(f"descriptor {self.name!r}: {key} must be a positive integer, got {v!r}")
-        k = conf["ring_key_candidates"]
-        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0:
-            raise ConfigError(f"descriptor {self.name!r}: ring_key_candidates must be an integer >= 0, got {k!r}")
-        for key in ("max_range", "lidar_height", "lateral_augment"):
-            try:
-                v = float(conf[key])
-            except (TypeError, ValueError):
-                raise ConfigError(f"descriptor {self.name!r}: {key} must be a number, got {conf[key]!r}") from None
-            if not np.isfinite(v) or (key != "lidar_height" and v < 0) or (key == "max_range" and v == 0):
-                raise ConfigError(f"descriptor {self.name!r}: bad {key} {conf[key]!r}")
+            self._int_param(key)
+        self._int_param("ring_key_candidates", 0)
+        self._number_param("max_range", lambda v: v > 0)
+        self._number_param("lidar_height")
+        self._number_param("lateral_augment", lambda v: v >= 0)
         self.max_range = float(conf["max_range"])
         self.shape = (int(conf["num_rings"]), int(conf["num_sectors"]))
         a = float(conf["lateral_augment"])
@@ -201,19 +193,11 @@ class ScanContextPPCart(ScanContextPP):
 
     def _init(self, conf: dict[str, Any]) -> None:
         for key in ("num_x", "num_y"):
-            v = conf[key]
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ConfigError(f"descriptor {self.name!r}: {key} must be a positive integer, got {v!r}")
-        k = conf["ring_key_candidates"]
-        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0:
-            raise ConfigError(f"descriptor {self.name!r}: ring_key_candidates must be an integer >= 0, got {k!r}")
-        for key in ("x_range", "y_range", "lidar_height"):
-            try:
-                v = float(conf[key])
-            except (TypeError, ValueError):
-                raise ConfigError(f"descriptor {self.name!r}: {key} must be a number, got {conf[key]!r}") from None
-            if not np.isfinite(v) or (key != "lidar_height" and v <= 0):
-                raise ConfigError(f"descriptor {self.name!r}: bad {key} {conf[key]!r}")
+            self._int_param(key)
+        self._int_param("ring_key_candidates", 0)
+        for key in ("x_range", "y_range"):
+            self._number_param(key, lambda v: v > 0)
+        self._number_param("lidar_height")
         self.shape = (int(conf["num_x"]), int(conf["num_y"]))
         self.max_range = float(conf["x_range"])
         self.offsets = [(0.0, 0.0)]

@@ -189,6 +189,24 @@ class Descriptor(ABC):
         """Versions of the libraries that determine this descriptor's output (result.json)."""
         return {}
 
+    def _int_param(self, key: str, minimum: int = 1) -> int:
+        """conf[key] checked to be an integer >= minimum (ConfigError naming the parameter)."""
+        v = self.conf[key]
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < minimum:
+            what = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
+            raise ConfigError(f"descriptor {self.name!r}: {key} must be {what}, got {v!r}")
+        return int(v)
+
+    def _number_param(self, key: str, ok: Callable[[float], bool] = lambda v: True) -> float:
+        """conf[key] checked to be a finite number for which `ok` holds (ConfigError naming it)."""
+        try:
+            v = float(self.conf[key])
+        except (TypeError, ValueError):
+            raise ConfigError(f"descriptor {self.name!r}: {key} must be a number, got {self.conf[key]!r}") from None
+        if not np.isfinite(v) or not ok(v):
+            raise ConfigError(f"descriptor {self.name!r}: bad {key} {self.conf[key]!r}")
+        return v
+
     def param_hash(self) -> str:
         """Digest of name, conf and map spec: what determines the features (plus weights)."""
         return digest({"name": self.name, "conf": self.conf, "spec": self.map_spec.to_dict(), "extra": self.identity()})
