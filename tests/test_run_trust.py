@@ -236,7 +236,7 @@ def test_timings_keep_warm_ups_apart(tmp_path: Path) -> None:
 
 def test_frames_slice_and_d_thresh(tmp_path: Path) -> None:
     assert parse_frames("0:40") == 40 and parse_frames(40) == 40 and parse_frames("10:50:2") == "10:50:2"
-    assert parse_frames("5:") == "5::1"
+    assert parse_frames("5:") == "5::1" and parse_frames("0:40:2") == "0:40:2"  # a step is not a head
     for bad in ("1", "10:5", "a:b", "0:10:0", "3:4"):
         with pytest.raises(ConfigError):
             parse_frames(bad)
