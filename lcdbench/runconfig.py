@@ -151,8 +151,7 @@ class ResolvedRun:
 
 def resolve(config: RunConfig) -> ResolvedRun:
     """Work out once what the configuration means for a run."""
-    cls = registry.load("descriptor", config.descriptor)
-    k = 1 if getattr(cls, "rotation_invariant", False) else config.rotations
+    k = effective_rotations(config.descriptor, config.rotations)
     return ResolvedRun(config, k, config.map_frame, config.resolved_sequences())
 
 

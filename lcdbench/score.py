@@ -128,10 +128,6 @@ def _distance_plugin(name: str) -> Descriptor:
     return registry.create("descriptor", name)
 
 
-def _file_hash(*paths: str | Path | None) -> str:
-    return file_digest(*paths)
-
-
 def score(features: str | Path, poses: str | Path, protocol: Protocol, matcher: str = defaults.MATCHER,
           matcher_conf: dict[str, Any] | None = None, out_dir: str | Path | None = None,
           calib: str | Path | None = None, name: str | None = None, sequence: str | None = None,
@@ -215,11 +211,11 @@ def score(features: str | Path, poses: str | Path, protocol: Protocol, matcher: 
                 "prefilter": None if prefilter is None else {"k": prefilter, "band": band}, "pose_frame": frame}
     fields = {
         "config": config.to_dict(),
-        "descriptor": _file_hash(features) + ":" + descriptor.param_hash(),
+        "descriptor": file_digest(features) + ":" + descriptor.param_hash(),
         "matcher": m.param_hash() + ("" if prefilter is None else f":prefilter-k{prefilter}-band{band}"),
         "descriptor_code": plugin_code(type(descriptor)),
         "matcher_code": plugin_code(type(m)),
-        "sequence_identities": {seq_id: "file-" + _file_hash(poses, calib)},
+        "sequence_identities": {seq_id: "file-" + file_digest(poses, calib)},
         "lcdbench_version": __version__,
     }
     timings = {"matching_ms_total": 1e3 * (distance_s + matching_s)}
