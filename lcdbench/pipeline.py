@@ -80,6 +80,7 @@ class _SequenceOutcome:
     cache_fill: dict[str, float] = field(default_factory=dict)
     mapping_wall_s: float = float("nan")
     query_scan: str | None = None
+    feature_bytes: int | None = None
 
 
 @dataclass
@@ -130,6 +131,9 @@ class SequenceDistances:
     #: seconds or metres exclusion, the overlap rule: lcdbench.truth.GroundTruth); None: the
     #: protocol's own ground-plane rule.
     truth: Any = None
+    #: Bytes of one frame's feature row (width x item size; None: no feature rows, e.g. a
+    #: descriptor that is its own matcher).
+    feature_bytes: int | None = None
 
 
 def sequence_distances(
@@ -368,6 +372,7 @@ def _sequence_distances(
         seq.id, len(seq), xy_yaw, query_vp, dist, None if source is not None else _candidates(protocol, len(seq), truth),
         geometry, scan_s, sets_in_pass, mapping_s, describe_s, n_described, distance_s, from_cache, dropped,
         K, argmin, cut_s, query_describe_s, source, feats_cached, compile_s, cache_fill, mapping_wall_s, query_scan,
+        feature_bytes=int(feats["ref"].shape[1] * feats["ref"].itemsize) if feats["ref"].size else None,
     )
 
 
@@ -561,6 +566,7 @@ def _run_sequence(seq: Sequence, resolved: ResolvedRun, descriptor: Descriptor, 
         arrays, metrics, sd.n_frames, sd.scan_s, sd.sets_in_pass, sd.mapping_s, sd.describe_s, sd.n_described,
         sd.distance_s + matching_s, sd.maps_from_cache, matcher.resolved(), sd.dropped_points, sd.cut_s,
         sd.query_describe_s, sd.features_from_cache, compile_s, sd.cache_fill, sd.mapping_wall_s, sd.query_scan,
+        sd.feature_bytes,
     )
 
 
@@ -573,7 +579,9 @@ _STAGES = {"scan": ("scan_s", "scan_ms_per_frame"), "mapping": ("mapping_s", "ma
 def _timings(outcomes: dict[str, _SequenceOutcome], rotations: int, threads: int) -> dict[str, Any]:
     """The run's stage figures: each measured in this process, or None with the stage listed in
     `stages_cached` (its input came from a cache; `cache_fill` keeps the figures of the passes that
-    filled the map cache and the feature cache). `compile_ms`: first-call warm-ups, outside every stage."""
+    filled the map cache and the feature cache). `compile_ms`: first-call warm-ups, outside every stage.
+    `feature_bytes_per_frame`: the memory one frame's feature row takes in the database (None for
+    a descriptor that is its own matcher)."""
     os_ = list(outcomes.values())
     n_frames = sum(o.n_frames for o in os_)
     timings: dict[str, Any] = {}
@@ -614,6 +622,8 @@ def _timings(outcomes: dict[str, _SequenceOutcome], rotations: int, threads: int
     if feature_fills:  # feature cache: the filling passes' describe seconds over their rows
         timings.setdefault("cache_fill", {})["descriptor_ms_per_frame"] = (
             1e3 * sum(f["describe_s"] for f in feature_fills) / sum(f["described"] for f in feature_fills))
+    widths = [o.feature_bytes for o in os_ if o.feature_bytes]
+    timings["feature_bytes_per_frame"] = max(widths) if widths else None
     timings["threads"] = threads
     timings["n_frames"] = n_frames
     return timings

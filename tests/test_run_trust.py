@@ -234,6 +234,23 @@ def test_timings_keep_warm_ups_apart(tmp_path: Path) -> None:
     assert t["n_frames"] == 30
 
 
+def test_timings_give_the_memory_of_a_frames_feature_row(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """feature_bytes_per_frame is the width of the rows the feature cache stores, times 4 (float32)."""
+    import numpy as np
+
+    from lcdbench import feature_cache
+
+    monkeypatch.setenv("LCDBENCH_FEATURE_CACHE", "1")
+    monkeypatch.setenv("LCDBENCH_CACHE", str(tmp_path / "cache"))
+    res = run(RunConfig(descriptor="sad", protocol=load_protocol("T1_R1"), sequences=("00",), frames=30,
+                        matcher="nearest"), tmp_path / "r")
+    widths = set()
+    for f in feature_cache.features_dir().glob("*.npz"):
+        with np.load(f, allow_pickle=False) as z:
+            widths.add(z["features"].shape[1] * z["features"].itemsize)
+    assert len(widths) == 1 and res.timings["feature_bytes_per_frame"] == widths.pop()
+
+
 def test_frames_slice_and_d_thresh(tmp_path: Path) -> None:
     assert parse_frames("0:40") == 40 and parse_frames(40) == 40 and parse_frames("10:50:2") == "10:50:2"
     assert parse_frames("5:") == "5::1" and parse_frames("0:40:2") == "0:40:2"  # a step is not a head
