@@ -232,18 +232,22 @@ def test_timing_table_cell_by_cell(tmp_path: Path) -> None:
     hw = f"{CPU}, 2 logical CPUs"
     # sad: maps measured under T1_R1, taken from the cache under T10_R1.5 (whose stale figure is
     # still in the file and must not be shown); describe measured in all three runs
-    _save(tmp_path, "sad", "T1_R1", 0, timings=_t(0.10, 5.0, [], scan=20.0, cut=1.0, compile_ms={"describe": 30.0}),
+    _save(tmp_path, "sad", "T1_R1", 0, timings=_t(0.10, 5.0, [], scan=20.0, cut=1.0, compile_ms={"describe": 30.0},
+                                                  feature_bytes_per_frame=4800),
           machine=_machine())
     _save(tmp_path, "sad", "T1_R1", 1, timings=_t(0.30, 7.0, [], scan=22.0, cut=1.5, compile_ms={"describe": 10.0,
                                                                                                    "matching": 5.0},
-                                                  stages_partly_cached=["cut"]),
+                                                  stages_partly_cached=["cut"], feature_bytes_per_frame=4800),
           machine=_machine())
     _save(tmp_path, "sad", "T10_R1.5", 0, timings=_t(0.14, 99.0, ["scan", "mapping", "cut"], scan=99.0, cut=99.0,
                                                      compile_ms={}), machine=_machine())
     # mix: every stage but describe cached; one run with other threads is a row of its own
-    _save(tmp_path, "mix", "T1_R1", 0, timings=_t(2.0, None, ["scan", "mapping", "cut"]), machine=_machine())
-    _save(tmp_path, "mix", "T10_R1.5", 0, timings=_t(2.4, None, ["scan", "mapping", "cut"]), machine=_machine())
-    _save(tmp_path, "mix", "T10_R1.5", 1, timings=_t(1.0, None, ["scan", "mapping", "cut"], threads=1),
+    _save(tmp_path, "mix", "T1_R1", 0, timings=_t(2.0, None, ["scan", "mapping", "cut"], feature_bytes_per_frame=1024),
+          machine=_machine())
+    _save(tmp_path, "mix", "T10_R1.5", 0, timings=_t(2.4, None, ["scan", "mapping", "cut"], feature_bytes_per_frame=512),
+          machine=_machine())
+    _save(tmp_path, "mix", "T10_R1.5", 1, timings=_t(1.0, None, ["scan", "mapping", "cut"], threads=1,
+                                                     feature_bytes_per_frame=None),
           machine=_machine())
     # 3d: old runs (no stages_cached, batch, threads, CPU model); maps from the cache in one
     _save(tmp_path, "3d", "T1_R1", 0, timings=_t(0.5, 4.0, None, threads=None, batch=None, maps_from_cache=True),
@@ -254,20 +258,22 @@ def test_timing_table_cell_by_cell(tmp_path: Path) -> None:
     section = _section(text, "Timings, ms per frame (Table III)")
     header, rows = _table(section)
     assert header == ["network", "CPU", "batch", "threads", "runs", "scan", "mapping", "cut (part of mapping)",
-                      "describe", "JIT warm-up, ms"]
+                      "describe", "JIT warm-up, ms", "memory, bytes/frame"]
     want = [
         ["sad", hw, "512", "2", "3", _spread([20.0, 22.0], 3), _spread([5.0, 7.0], 3), _spread([1.0, 1.5], 3) + " ‡",
-         _spread([0.10, 0.30, 0.14], 3), _spread([30.0, 15.0, 0.0], 3)],
+         _spread([0.10, 0.30, 0.14], 3), _spread([30.0, 15.0, 0.0], 3), "4800 (2 of 3 runs)"],
         ["3d", "CPU model not recorded, 8 logical CPUs", "not recorded", "not recorded", "2",
-         "n/a", f"{_spread([6.0], 2)} †", "n/a", f"{_spread([0.5, 0.7], 2)} †", "not recorded"],
-        ["mix", hw, "512", "1", "1", "cached", "cached", "cached", _spread([1.0], 1), "not recorded"],
-        ["mix", hw, "512", "2", "2", "cached", "cached", "cached", _spread([2.0, 2.4], 2), "not recorded"],
+         "n/a", f"{_spread([6.0], 2)} †", "n/a", f"{_spread([0.5, 0.7], 2)} †", "not recorded", "not recorded"],
+        ["mix", hw, "512", "1", "1", "cached", "cached", "cached", _spread([1.0], 1), "not recorded", "own matching"],
+        ["mix", hw, "512", "2", "2", "cached", "cached", "cached", _spread([2.0, 2.4], 2), "not recorded",
+         "512 / 1024"],
     ]
     assert rows == want
     assert "99.00" not in section
     assert "† Unknown: old run. 2 of these 8 runs" in section
     assert "`not recorded`: runs from before lcdbench recorded the batch and thread count." in section
     assert "‡ Measured on only some sequences of a run" in section
+    assert "`memory, bytes/frame`: `not recorded` and `k of n runs`" in section
     # the per-protocol aggregate never carries a cached figure either
     agg = aggregate(long_table(load_runs([tmp_path]))).set_index(["descriptor", "protocol"])
     assert np.isnan(agg.loc[("sad · seqslam", "T10_R1.5"), "mapping_ms_per_frame_mean"])
@@ -275,7 +281,8 @@ def test_timing_table_cell_by_cell(tmp_path: Path) -> None:
 
 
 def test_new_runs_have_no_old_run_footnote(tmp_path: Path) -> None:
-    _save(tmp_path, "sad", "T1_R1", 0, timings=_t(0.1, 5.0, [], compile_ms={"describe": 3.0}), machine=_machine())
+    _save(tmp_path, "sad", "T1_R1", 0, timings=_t(0.1, 5.0, [], compile_ms={"describe": 3.0},
+                                                  feature_bytes_per_frame=64), machine=_machine())
     section = _section(_page(make_report([tmp_path], tmp_path / "r.md", figures=False), "timings"),
                        "Timings, ms per frame (Table III)")
     assert "†" not in section and "not recorded" not in section.replace("JIT warm-up", "")
@@ -314,8 +321,9 @@ def test_cached_stages_show_the_filling_pass_figures(tmp_path: Path) -> None:
     section = _section(_page(report, "timings"), "Timings, ms per frame (Table III)")
     _, rows = _table(section)
     assert rows == [
-        ["sad", hw, "512", "2", "2", "cached", "cached", "cached", _spread([0.5], 2), "not recorded"],
-        ["mix", hw, "512", "2", "2", "9.00 §", "4.00 §", "1.00 §", f"{_spread([2.0, 3.0], 2)} §", "not recorded"],
+        ["sad", hw, "512", "2", "2", "cached", "cached", "cached", _spread([0.5], 2), "not recorded", "not recorded"],
+        ["mix", hw, "512", "2", "2", "9.00 §", "4.00 §", "1.00 §", f"{_spread([2.0, 3.0], 2)} §", "not recorded",
+         "not recorded"],
     ]
     assert "7.00" not in section and "§ From the cache" in section
     front = _section(report.read_text(), "Table III side by side")

@@ -87,7 +87,7 @@ def table3_side_by_side(runs: list[Result], ours: str) -> list[str]:
     """Table III: one describe time per network and setting (hardware, batch, threads; the
     median over every protocol and seed of its plain runs) beside the paper's (the median of
     its six per-protocol figures)."""
-    from .timings import FILL_MARK, FILL_NOTE, timing_rows
+    from .timings import FILL_MARK, FILL_NOTE, MEMORY_TITLE, timing_rows
 
     plain = [r for r in runs if not r.info.get("upper_bound") and descriptor_label(r.info) == r.info["descriptor"]]
     if not plain:
@@ -99,14 +99,15 @@ def table3_side_by_side(runs: list[Result], ours: str) -> list[str]:
         ref = paper_reference.INFERENCE_MS.get(net)
         paper = (f"{statistics.median(ref.values()):.1f} ({min(ref.values()):.1f}–{max(ref.values()):.1f})"
                  if ref else "—")
-        rows.append([net, cpu, batch, threads, n, describe, paper])
+        rows.append([net, cpu, batch, threads, n, describe, row[-1], paper])
     return ["## Table III side by side", "",
             "Feature inference, ms per frame: ours on the stated CPU, batch (frames per forward pass) and threads, "
             "the median (range) over every protocol and seed of the network's runs (the work per frame does not "
             f"depend on the protocol) — {ours}; the paper's on a Titan X GPU, batch and threads not stated, the "
-            "median (range) of its six per-protocol figures. Every stage: appendix, timings.", "",
+            "median (range) of its six per-protocol figures; memory: one frame's feature row in the database (width x "
+            "4 bytes). Every stage: appendix, timings.", "",
             md_table(["network", "ours: CPU", "batch", "threads", "runs", "ours: describe, ms",
-                      "paper: Titan X, ms"], rows), ""] + (
+                      f"ours: {MEMORY_TITLE}", "paper: Titan X, ms"], rows), ""] + (
         ["† ‡ and `not recorded`: old runs or partly cached stages, explained on the timings page.", ""]
         if any(m in c for row in rows for c in row for m in ("†", "‡", "not recorded")) else []) + (
         [FILL_NOTE, ""] if any(FILL_MARK in row[5] for row in rows) else [])

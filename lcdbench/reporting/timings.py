@@ -89,9 +89,31 @@ def stage_cell(runs: list[Result], stage: str, key: str) -> str:
     return "n/a"
 
 
+#: A run's memory per frame in the database: its feature row (pipeline._timings).
+MEMORY_KEY = "feature_bytes_per_frame"
+#: The memory cell of a descriptor that keeps no feature rows (it is its own matcher).
+OWN_MATCHING = "own matching"
+MEMORY_TITLE = "memory, bytes/frame"
+
+
+def memory_cell(runs: list[Result]) -> str:
+    """The bytes one frame's feature row takes (width x item size; one figure per descriptor
+    setting, several joined by ` / ` if its runs differ), with `k of n runs` where only some
+    runs record it; `own matching` where the descriptor keeps no feature rows; `not recorded`
+    where no run records it (runs from before lcdbench did)."""
+    recorded = [r.timings[MEMORY_KEY] for r in runs if MEMORY_KEY in r.timings]
+    if not recorded:
+        return NOT_RECORDED
+    sizes = sorted({int(v) for v in recorded if v is not None})
+    if not sizes:
+        return OWN_MATCHING
+    text = " / ".join(str(v) for v in sizes)
+    return text + (f" ({len(recorded)} of {len(runs)} runs)" if len(recorded) < len(runs) else "")
+
+
 def timing_rows(runs: list[Result]) -> list[list[str]]:
     """The rows of the timing table: network (descriptor label), CPU, batch, threads, runs,
-    one cell per stage, JIT warm-up."""
+    one cell per stage, JIT warm-up, memory per frame."""
     from .collect import descriptor_label
 
     groups: dict[tuple, list[Result]] = {}
@@ -108,7 +130,7 @@ def timing_rows(runs: list[Result]) -> list[list[str]]:
         g = groups[key]
         compile_ms = [compile_total(r.timings["compile_ms"]) for r in g if r.timings.get("compile_ms") is not None]
         rows.append([*key, str(len(g)), *(stage_cell(g, stage, k) for stage, k in STAGES),
-                     spread(compile_ms, len(g)) if compile_ms else NOT_RECORDED])
+                     spread(compile_ms, len(g)) if compile_ms else NOT_RECORDED, memory_cell(g)])
     return rows
 
 
@@ -134,9 +156,11 @@ def timing_section(runs: list[Result], ours: str) -> list[str]:
            "work per frame does not depend on the protocol, so differences between protocols are measurement "
            "noise), with the range (min–max); `cached` = the stage did not run in the process that wrote any of "
            "the row's runs (its outputs came from the cache), so no figure is shown; `JIT warm-up` = compiling "
-           f"kernels, ms per run, excluded from the stage figures — {ours}.", "",
+           f"kernels, ms per run, excluded from the stage figures; `{MEMORY_TITLE}` = what one frame's feature row "
+           "takes in the database (width x 4 bytes, float32), `own matching` for a system that keeps its own data "
+           f"instead — {ours}.", "",
            md_table(["network", "CPU", "batch", "threads", "runs", *(STAGE_TITLES[s] for s, _ in STAGES),
-                     "JIT warm-up, ms"], rows), ""]
+                     "JIT warm-up, ms", MEMORY_TITLE], rows), ""]
     old = sum(r.timings.get("stages_cached") is None for r in runs)
     if old:
         out += [f"{UNKNOWN_MARK} Unknown: old run. {old} of these {len(runs)} runs are from before lcdbench recorded "
@@ -151,4 +175,7 @@ def timing_section(runs: list[Result], ours: str) -> list[str]:
                 "the figure is per frame of the sequences that ran the stage.", ""]
     if any(NOT_RECORDED in row[2:4] for row in rows):
         out += [f"`{NOT_RECORDED}`: runs from before lcdbench recorded the batch and thread count.", ""]
+    if any(row[-1] == NOT_RECORDED or " of " in row[-1] for row in rows):
+        out += [f"`{MEMORY_TITLE}`: `{NOT_RECORDED}` and `k of n runs` where runs are from before lcdbench "
+                f"recorded the feature row's size (`timings.{MEMORY_KEY}`).", ""]
     return out
