@@ -289,3 +289,20 @@ def test_trajectory_positions_are_kept_once_per_sequence(report: dict[str, Path]
     one = broken / revisit[0].relative_to(compact)
     with pytest.raises(DataError, match="curves.json.*track"):
         load_compact(one)
+
+
+def test_runs_added_beside_a_compact_folder_share_its_bounds(report: dict[str, Path], tmp_path: Path) -> None:
+    """A new descriptor's runs reported beside a compact folder, made on another machine (other
+    sequence identities), reuse the folder's upper bounds instead of deriving clashing ones."""
+    more = make_grid(tmp_path / "more", ("3d",), PROTOCOLS, seeds=2)
+    for f in more.rglob("result.json"):
+        d = json.loads(f.read_text())
+        d["fingerprint_fields"]["sequence_identities"] = {"00": "sim-elsewhere"}
+        f.write_text(json.dumps(d))
+    make_report([report["compact"], more], tmp_path / "c" / "README.md", figures=False, export=tmp_path / "c2")
+
+    def bounds(folder: Path) -> list[str]:
+        return sorted(p.parent.name for p in folder.rglob("result.json") if p.parent.name.startswith("oracle__"))
+
+    assert bounds(tmp_path / "c2") == bounds(report["compact"]) and len(bounds(report["compact"])) == 5
+    assert "| 3d " in (tmp_path / "c" / "README.md").read_text()

@@ -22,7 +22,9 @@ def gather(paths: list[str | Path]) -> tuple[list[Result], list[Result]]:
     """The runs under `paths` and their upper-bound runs, each with its curves
     (reporting.compact): full run folders are loaded with their arrays, the bounds derived
     from them (reporting.ceiling); compact run folders are read as they are, bounds included.
-    Runs under the `oracle` matcher are left out (the bounds are the same computation)."""
+    Runs under the `oracle` matcher are left out (the bounds are the same computation). A bound
+    a compact folder holds is kept, and none is derived again for its (dataset, protocol, seed):
+    runs added beside a compact folder (a new descriptor's) then share its bounds."""
     from .ceiling import oracle_runs
     from .compact import attach_curves, is_compact_run, load_compact, normalise
     from .sections import CAP_SHOWN
@@ -41,8 +43,11 @@ def gather(paths: list[str | Path]) -> tuple[list[Result], list[Result]]:
     runs = sorted(runs, key=lambda r: (*pool_key(r.info), r.info.get("seed", 0)))
     check_poolable(runs)
     per_dataset = by_dataset([r for r in runs if r.arrays])
-    bounds = [normalise(b) for rs in per_dataset.values() for b in oracle_runs(rs)]
-    bounds += [r for r in compact if r.info.get("upper_bound")]
+    kept = [r for r in compact if r.info.get("upper_bound")]
+    have = {(dataset_of(b.info), b.info["protocol"], int(b.info.get("seed", 0))) for b in kept}
+    bounds = [normalise(b) for rs in per_dataset.values() for b in oracle_runs(rs)
+              if (dataset_of(b.info), b.info["protocol"], int(b.info.get("seed", 0))) not in have]
+    bounds += kept
     attach_curves(runs, bounds, CAP_SHOWN)
     bounds = sorted(bounds, key=lambda b: (dataset_of(b.info), b.info["protocol"], int(b.info.get("seed", 0))))
     check_poolable(bounds)
