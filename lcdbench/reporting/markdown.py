@@ -53,9 +53,22 @@ _KIND_TEXT = {
 }
 
 
+def _commands(runs: list[Result], report_command: str | None) -> list[str]:
+    """The distinct commands recorded by the runs, then the report's own."""
+    commands = [c for c in _unique(runs, lambda r: r.info.get("command")) if c]
+    return commands + ([report_command] if report_command else [])
+
+
+def commands_section(runs: list[Result], report_command: str | None = None) -> list[str]:
+    """Every command that produced the runs, and the report's (after the appendix links, so
+    that a long grid does not push page one's tables down)."""
+    commands = _commands(runs, report_command)
+    return ["## Commands", "", "Commands that produced these runs:", "", "```", *commands, "```", ""] if commands else []
+
+
 def header(runs: list[Result], report_command: str | None = None) -> list[str]:
     """Title, SIMULATED notice (every run simulated) or one line per dataset saying what it
-    is, provenance table, commands and mixing warnings."""
+    is, provenance table, a link to the commands (commands_section) and mixing warnings."""
     infos = [r.info for r in runs]
     parts = by_dataset(runs)
     kinds = {d: dataset_kind(rs) for d, rs in parts.items()}
@@ -95,11 +108,8 @@ def header(runs: list[Result], report_command: str | None = None) -> list[str]:
         ["created (UTC)", f"{created[0]} to {created[-1]}" if created else "?"],
     ]
     out += [grid.md_table(["", ""], rows), ""]
-    commands = [c for c in _unique(runs, lambda r: r.info.get("command")) if c]
-    if report_command:
-        commands.append(report_command)
-    if commands:
-        out += ["Commands that produced these runs:", "", "```", *commands, "```", ""]
+    if _commands(runs, report_command):
+        out += ["The commands that produced these runs: [below the appendix](#commands).", ""]
     warnings = []
     if len(datasets) > 1:
         warnings.append(f"results mix datasets: {', '.join(datasets)}; each has a part of its own below and runs of "
@@ -354,6 +364,7 @@ def render(runs: list[Result], parts: list[Part], figures: list[tuple[str, str]]
         if len(parts) > 1:
             out += [f"Dataset `{part.dataset}`:", ""]
         out += [f"- [{pg.title}](tables/{pg.stem}.md): {pg.summary}" for pg in mine] + [""]
+    out += commands_section(runs, report_command)
     front_figs = [f for prefix in FRONT_FIGURES for p in parts for f in p.figures + [*p.sweep_figs.values()]
                   if f[1].rsplit("/", 1)[-1].startswith(prefix)]
     out += _figure_lines(front_figs + list(figures or []))

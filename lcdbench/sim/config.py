@@ -20,7 +20,7 @@ SIM_VERSION = "sim-11"
 #: SIM_VERSION. Module constants are in no cache key, so tests/test_sim_sources.py fails when the
 #: code changes until SIM_VERSION is bumped (or the scans and poses are shown unchanged) and this
 #: is set to the digest it reports.
-SIM_SOURCE_DIGEST = "169734240d7f2b09"
+SIM_SOURCE_DIGEST = "56cca047169373ba"
 
 #: Root of every random stream of the simulator (world, route, speed, per-frame noise).
 SEED_ROOT = 20180611

@@ -16,6 +16,11 @@ from .dynamics import Dynamics
 from .world import World
 
 
+#: Decimals of the poses in a scenario's identity: 1 µm and 1e-6 of a rotation entry, far above
+#: the last-bit differences between machines (~1e-13 m at 1 km) and far below any change of a pose.
+POSE_DIGITS = 6
+
+
 @dataclass(frozen=True)
 class Scenario:
     """What a simulated sequence needs: poses, times, how to build its world and what moves in
@@ -30,10 +35,14 @@ class Scenario:
     build_dynamics: Callable[[World], Dynamics]
 
     def identity(self) -> str:
-        """Hash of the simulator version, the parameters and the poses (no scan simulated)."""
+        """Hash of the simulator version, the parameters and the poses rounded to POSE_DIGITS
+        decimals (no scan simulated). The poses come out of float64 trigonometry whose last bits
+        differ between CPUs (numpy takes other kernels where AVX-512 is present): hashed raw,
+        the same sequence had another identity on another machine, and every run made there
+        looked stale."""
         h = hashlib.sha256()
         h.update(json.dumps({"version": C.SIM_VERSION, **self.params}, sort_keys=True, default=str).encode())
-        h.update(np.ascontiguousarray(self.poses).tobytes())
+        h.update(np.ascontiguousarray(np.round(self.poses, POSE_DIGITS) + 0.0).tobytes())  # + 0.0: no -0.0
         return "sim-" + h.hexdigest()[:16]
 
 
