@@ -18,6 +18,11 @@ log = logging.getLogger(__name__)
 SampleFigure = Callable[[Path, list], list[tuple[str, str]]]
 
 
+def _bound_key(bound: Result) -> tuple[str, str, int]:
+    """What identifies an upper-bound run: dataset, protocol, noise seed."""
+    return dataset_of(bound.info), bound.info["protocol"], int(bound.info.get("seed", 0))
+
+
 def gather(paths: list[str | Path]) -> tuple[list[Result], list[Result]]:
     """The runs under `paths` and their upper-bound runs, each with its curves
     (reporting.compact): full run folders are loaded with their arrays, the bounds derived
@@ -44,12 +49,11 @@ def gather(paths: list[str | Path]) -> tuple[list[Result], list[Result]]:
     check_poolable(runs)
     per_dataset = by_dataset([r for r in runs if r.arrays])
     kept = [r for r in compact if r.info.get("upper_bound")]
-    have = {(dataset_of(b.info), b.info["protocol"], int(b.info.get("seed", 0))) for b in kept}
-    bounds = [normalise(b) for rs in per_dataset.values() for b in oracle_runs(rs)
-              if (dataset_of(b.info), b.info["protocol"], int(b.info.get("seed", 0))) not in have]
+    have = {_bound_key(b) for b in kept}
+    bounds = [normalise(b) for rs in per_dataset.values() for b in oracle_runs(rs) if _bound_key(b) not in have]
     bounds += kept
     attach_curves(runs, bounds, CAP_SHOWN)
-    bounds = sorted(bounds, key=lambda b: (dataset_of(b.info), b.info["protocol"], int(b.info.get("seed", 0))))
+    bounds = sorted(bounds, key=_bound_key)
     check_poolable(bounds)
     return runs, bounds
 

@@ -37,7 +37,7 @@ class Scenario:
     def identity(self) -> str:
         """Hash of the simulator version, the parameters and the poses rounded to POSE_DIGITS
         decimals (no scan simulated). The poses come out of float64 trigonometry whose last bits
-        differ between CPUs (numpy takes other kernels where AVX-512 is present): hashed raw,
+        differ between CPUs (numpy picks its vectorised kernels by CPU feature): hashed raw,
         the same sequence had another identity on another machine, and every run made there
         looked stale."""
         h = hashlib.sha256()
