@@ -193,7 +193,9 @@ def score(features: str | Path, poses: str | Path, protocol: Protocol, matcher: 
                            maps_from_cache=False, stream=source)
     if prefilter is not None:
         from .matchers.prefilter import prefilter_match
+        from .matchers.prefilter_kernel import warm_up
 
+        warm_up()  # numba compiles on first call: not part of the matching time
         t1 = time.perf_counter()
         matches = prefilter_match(m, descriptor, query if query is not None else ref, ref, protocol.exclusion, geometry,
                                   prefilter, band)

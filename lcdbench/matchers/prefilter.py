@@ -9,7 +9,8 @@ each query's top-k references by feature distance. Approximate, unlike the strea
 2. Anchors: the references within `band` frames of a top-k reference (candidates only).
 3. For each anchor, the trajectory cost of SeqSLAM (`contrast_window` 0, the default: the
    costs are raw distances) over the same velocities and window as the full path; distances
-   are computed for the columns the block's trajectories reach, nothing else. The best anchor,
+   are computed for the columns the block's trajectories reach, nothing else, and the costs
+   summed by a compiled kernel (`prefilter_kernel`). The best anchor,
    its cost and the second best (outside Rwindow) among the anchors evaluated give the score
    by the matcher's own step 3 (`Matcher.finish_stream` on `TrajectoryPart`s, SeqSLAM's
    `_scores`); `top_refs` ranks the anchors evaluated by their cost.
@@ -23,7 +24,7 @@ exclusion (a lower bound of the true second cost is not known, so ratios can be 
 value of references beyond the sequence ends (SeqSLAM pads with the row mean) is the mean of
 the row's distances computed for the block; the distance of the prefilter is squared
 Euclidean whatever the descriptor's (it only chooses candidates; costs use the descriptor's).
-Its effect on accuracy is measured against the exact path (tests/benchmarks/test_bench_prefilter.py,
+Its effect on accuracy is measured against the exact path (`test_prefilter_accuracy_vs_exact` in tests/benchmarks/test_bench_streaming.py,
 README "Long sequences").
 
 Memory: O(n k) for the candidates plus O(block x columns reached) per thread; time
@@ -132,6 +133,8 @@ class _Scorer:
 
     def block(self, q0: int, q1: int, half: int, spatial: dict[str, Any]) -> TrajectoryPart:
         """best, best_val, second of queries q0..q1 - 1 and the minimum candidate distance seen."""
+        from .prefilter_kernel import anchor_costs
+
         c, ds = self.plan.centre, self.plan.ds
         n = q1 - q0
         best, best_val, second = np.zeros(n, np.int64), np.full(n, np.inf), np.full(n, np.inf)
@@ -158,6 +161,8 @@ class _Scorer:
         masked = neutral[:, None] if self.plan.masked_cells == "average" else np.inf
         table = np.concatenate([neutral[:, None], np.where(ok, d, masked)], axis=1)
         table[~self.present[frames]] = 0.0
+        column = np.zeros(self.nr, np.int64)  # reference -> its column of the table
+        column[cols] = np.arange(1, len(cols) + 1)
         rel = self.plan.offsets  # (trajectories, ds + 1)
         k = np.arange(ds + 1)
         for i, q in enumerate(range(q0, q1)):
@@ -166,20 +171,14 @@ class _Scorer:
                 continue
             wf = q - c + k  # window frames
             inside = (wf >= 0) & (wf < self.nq)
-            refs = a[:, None, None] + rel[None, :, :]  # (anchors, velocities, ds + 1)
-            pos = np.searchsorted(cols, refs) + 1
-            outside = (refs < 0) | (refs >= self.nr)
-            pos[outside] = 0
             rows = np.where(inside, wf - r_lo, 0)
-            vals = table[rows[None, None, :], pos]
-            vals[..., ~inside] = 0.0
-            cost = vals.sum(-1).min(-1)
+            cost = anchor_costs(table, column, a, rel, rows, inside)
             j = int(np.argmin(cost))
             if not np.isfinite(cost[j]):
                 continue
             best[i], best_val[i] = a[j], cost[j]
-            ranked = a[np.argsort(cost, kind="stable")[: top.shape[1]]]  # anchors ascend: ties to the lowest
-            ranked = ranked[np.isfinite(np.sort(cost)[: top.shape[1]])]
+            order = np.argsort(cost, kind="stable")[: top.shape[1]]  # anchors ascend: ties to the lowest
+            ranked = a[order][np.isfinite(cost[order])]
             top[i, : len(ranked)] = ranked
             if spatial:
                 xy = spatial["ref_xy"]
