@@ -147,11 +147,18 @@ def test_kitti_consecutive_scans_are_closer(kitti_root: Path) -> None:
 @pytest.mark.parametrize("protocol", ["T1_R1", "revisit"])
 def test_runs_through_lcdbench_run(tmp_path: Path, protocol: str) -> None:
     """60 simulated frames of 00 (viewpoint; under SeqSLAM's former 20 m window, as its 80 m
-    default needs 104 frames), or the first 340 of 09, which hold its first revisits (frames
-    308-339), so that the revisit metrics are defined."""
+    default needs 104 frames) at the default parameters, or the first 340 of 09, which hold its
+    first revisits (frames 308-339), so that the revisit metrics are defined; there with 4 of the
+    default 16 elevations (a quarter of the projection planes, so a quarter of M2DP's ~200 ms a
+    scan: the run, not M2DP's numbers, is under test)."""
     out = tmp_path / "run"
-    seq, frames, window = ("00", 60, ["--matcher-set", "ds=20m"]) if protocol != "revisit" else ("09", 340, [])
-    args = ["run", "--descriptor", "m2dp", "--protocol", protocol, "--sequence", seq, "--frames", str(frames), *window,
+    want = dict(registry.load("descriptor", "m2dp").default_conf)
+    if protocol == "revisit":
+        seq, frames, extra = "09", 340, ["--set", "num_elevations=4"]
+        want["num_elevations"] = 4
+    else:
+        seq, frames, extra = "00", 60, ["--matcher-set", "ds=20m"]
+    args = ["run", "--descriptor", "m2dp", "--protocol", protocol, "--sequence", seq, "--frames", str(frames), *extra,
             "--out", str(out)]
     res = CliRunner().invoke(cli, args)
     assert res.exit_code == 0, res.output + repr(res.exception)
@@ -159,7 +166,7 @@ def test_runs_through_lcdbench_run(tmp_path: Path, protocol: str) -> None:
     assert result["descriptor"] == "m2dp" and result["n_frames"] == {seq: frames}
     if protocol == "revisit":
         assert result["metrics"]["n_correct"] > 0 and result["metrics"]["roc_auc"] is not None
-    assert result["descriptor_conf"] == registry.load("descriptor", "m2dp").default_conf
+    assert result["descriptor_conf"] == want
 
 
 def test_sign_rules_on_real_scans_turned_about_z(kitti_root: Path) -> None:
