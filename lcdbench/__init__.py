@@ -17,6 +17,7 @@ score.py          features computed elsewhere, scored by the same engine; study.
 score_matches.py  a whole system's matches computed elsewhere (score --matches), same protocols and metrics
 tables.py         the tables `run` prints; reporting/ the report (pages, figures, notes, compact runs)
 paper_reference.py the paper's own numbers (for comparison only); progress.py progress bars
+training.py       what learned plugins' training shares: device, checkpoints, curves, provenance
 registry.py       plugins by entry point; errors.py the one exception root; defaults.py, threads.py
 datasets/         sim, kitti, folder, rosbag readers, pose files and frames, the scan cache
                   the field's datasets (mulran, nclt, kitti360, kitti_raw, boreas, newer_college,

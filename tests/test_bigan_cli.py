@@ -126,7 +126,7 @@ def test_train_metadata_says_simulated_from_the_dataset_plugin(trained, monkeypa
     _, exp, _ = trained
     assert json.loads((exp / "2d.json").read_text())["simulated"] is True  # the default dataset, sim
     import lcdbench.registry as registry
-    from lcdbench.descriptors.bigan.training_run import dataset_is_simulated
+    from lcdbench.training import data_label, dataset_is_simulated
 
     class _Rendered:
         simulated = True
@@ -137,6 +137,10 @@ def test_train_metadata_says_simulated_from_the_dataset_plugin(trained, monkeypa
     assert dataset_is_simulated("kitti:/data/kitti") is False
     assert dataset_is_simulated("sim:frames=5") is True
     assert dataset_is_simulated("synthetic") is None  # no such plugin: unknown, not a guess
+    # the training figures' titles say the same, and only simulated data is called simulated
+    assert data_label("sim:frames=5") == "SIMULATED training data"
+    assert data_label("kitti:/data/kitti") == "training data: kitti"
+    assert data_label("synthetic") == data_label(None) == "training data of unknown origin"
 
 
 def test_trainable_descriptors_come_from_the_plugin():

@@ -35,8 +35,6 @@ does (on CPU, same thread count).
 
 from __future__ import annotations
 
-import csv
-import io
 import logging
 import time
 from dataclasses import asdict, dataclass, field
@@ -48,7 +46,8 @@ import torch
 
 from lcdbench.errors import ConfigError, WeightsError
 from lcdbench.progress import progress
-from lcdbench.storage import atomic_write_bytes
+from lcdbench.training import (check_resumable, data_label, load_torch, resolve_device, save_png, save_torch,
+                               write_history_csv)
 
 from . import reweight as rw
 from .kinds import KINDS
@@ -62,6 +61,7 @@ INPUT_OF = {"2d": "top_view", "3d": "voxels"}
 REWEIGHT_MODES = ("sample", "loss", "none")
 LR_SCHEDULES = ("cosine", "constant")
 CHECKPOINT = "checkpoint.pt"
+CHECKPOINT_FORMAT = "lcdbench-bigan-checkpoint-2"
 CURVES_CSV = "losses.csv"
 CURVES_PNG = "losses.png"
 #: Samples used for the per-epoch reconstruction error in the loss curves.
@@ -148,15 +148,6 @@ class TrainingSet:
         if a is None:
             raise ConfigError(f"training set has no {INPUT_OF[kind]} maps (needed by the {kind} BiGAN)")
         return a
-
-
-def resolve_device(device: str) -> torch.device:
-    """'auto' -> cuda when available, else cpu; 'cuda' without a GPU is a ConfigError."""
-    if device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if device == "cuda" and not torch.cuda.is_available():
-        raise ConfigError("--device cuda asked for, but torch sees no CUDA device")
-    return torch.device(device)
 
 
 class Trainer:
@@ -360,7 +351,7 @@ class Trainer:
     def state(self) -> dict[str, Any]:
         """Everything needed to resume (tensors and plain data only: loads with weights_only)."""
         return {
-            "format": "lcdbench-bigan-checkpoint-2",
+            "format": CHECKPOINT_FORMAT,
             "config": self.cfg.identity(),
             "data_hash": self.data.data_hash,
             "epoch": self.epoch,
@@ -379,27 +370,12 @@ class Trainer:
 
     def save_checkpoint(self) -> Path:
         """Write the checkpoint atomically into the out folder."""
-        buf = io.BytesIO()
-        torch.save(self.state(), buf)
-        path = self.out / CHECKPOINT
-        atomic_write_bytes(path, buf.getvalue())
-        return path
+        return save_torch(self.out / CHECKPOINT, self.state())
 
     def _load_checkpoint(self) -> None:
         path = self.out / CHECKPOINT
-        try:
-            st = torch.load(path, map_location=self.device, weights_only=True)
-        except Exception as e:  # noqa: BLE001 - any unreadable file is one clear error
-            raise WeightsError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from e
-        if not isinstance(st, dict) or st.get("format") != "lcdbench-bigan-checkpoint-2":
-            raise WeightsError(f"{path}: not an lcdbench BiGAN checkpoint")
-        if st["config"] != self.cfg.identity():
-            raise ConfigError(
-                f"{path}: checkpoint was trained with {st['config']}, not {self.cfg.identity()}; "
-                "use another --out folder or the same options"
-            )
-        if st["data_hash"] != self.data.data_hash:
-            raise ConfigError(f"{path}: checkpoint's training data hash {st['data_hash']} differs from {self.data.data_hash}")
+        st = load_torch(path, CHECKPOINT_FORMAT, "BiGAN checkpoint", self.device)
+        check_resumable(path, st, self.cfg.identity(), self.data.data_hash)
         try:
             for k, m in self.models.items():
                 m.load_state_dict(st["models"][k])
@@ -424,20 +400,12 @@ class Trainer:
     def write_curves(self) -> tuple[Path, Path]:
         """Loss curves of all epochs so far as CSV and PNG in the out folder."""
         csv_path, png_path = self.out / CURVES_CSV, self.out / CURVES_PNG
-        keys: list[str] = []
-        for row in self.history:
-            keys += [k for k in row if k not in keys]
-        buf = io.StringIO()
-        w = csv.DictWriter(buf, fieldnames=keys)
-        w.writeheader()
-        for row in self.history:
-            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
-        atomic_write_bytes(csv_path, buf.getvalue().encode())
-        _plot_curves(self.history, self.kinds, self.cfg.descriptor, png_path)
+        write_history_csv(self.history, csv_path)
+        _plot_curves(self.history, self.kinds, self.cfg.descriptor, data_label(self.data.info.get("dataset")), png_path)
         return csv_path, png_path
 
 
-def _plot_curves(history: list[dict[str, float]], kinds: tuple[str, ...], name: str, path: Path) -> None:
+def _plot_curves(history: list[dict[str, float]], kinds: tuple[str, ...], name: str, label: str, path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -454,7 +422,7 @@ def _plot_curves(history: list[dict[str, float]], kinds: tuple[str, ...], name: 
             vals = [r.get(f"{k}_{key}", np.nan) for r in history]
             if np.isfinite(vals).any():
                 ax.plot(ep, vals, marker="o", label=label)
-        ax.set_title(f"{name}: {k.upper()} BiGAN (SIMULATED training data)")
+        ax.set_title(f"{name}: {k.upper()} BiGAN ({label})")
         ax.set_xlabel("epoch")
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
@@ -466,8 +434,4 @@ def _plot_curves(history: list[dict[str, float]], kinds: tuple[str, ...], name: 
         ax.set_xlabel("epoch")
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
+    save_png(fig, path)

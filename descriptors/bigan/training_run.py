@@ -18,19 +18,6 @@ OBJECTIVE_NOTES = {
 }
 
 
-def dataset_is_simulated(spec: str) -> bool | None:
-    """The `simulated` attribute of the dataset plugin named in `spec` (`name[:ARG]`); None,
-    logged, when no such plugin is installed (e.g. a snapshot from elsewhere)."""
-    from lcdbench.errors import PluginError
-    from lcdbench.registry import load
-
-    try:
-        return bool(getattr(load("dataset", spec.partition(":")[0]), "simulated", False))
-    except PluginError as e:
-        log.warning("cannot tell whether the training data is simulated: %s", e)
-        return None
-
-
 def run_training(
     descriptor: str,
     dataset: str,
@@ -108,40 +95,21 @@ def run_training(
 
 def provenance(trainer: Any, data: Any, dataset: str, command: str, t_data: float) -> dict[str, Any]:
     """The metadata of a finished run: what was trained on what, how long, with which versions."""
-    import platform
-    from dataclasses import asdict
-    from datetime import datetime, timezone
-
-    import torch
-
-    from lcdbench import __version__
+    from lcdbench.training import run_provenance
 
     from .nets import n_params
 
     cfg = trainer.cfg
     return {
         "descriptor": cfg.descriptor,
-        "command": command,
-        "seed": cfg.seed,
-        "epochs": trainer.epoch,
-        "config": asdict(cfg),
+        **run_provenance(trainer, data, dataset, command, t_data),
         "objective": OBJECTIVE_NOTES[cfg.objective],
         "parameters": {
             k: {"encoder": n_params(m.encoder), "decoder": n_params(m.decoder),
                 "discriminators": sum(n_params(d) for d in m.discriminators())}
             for k, m in trainer.models.items()
         },
-        "training_data": {"hash": data.data_hash, **data.info},
         "final_losses": trainer.history[-1] if trainer.history else {},
-        "training_wall_s": round(trainer.wall_s, 1),
-        "data_extraction_s": round(t_data, 1),
-        "device": str(trainer.device),
-        "torch_threads": torch.get_num_threads(),
-        "lcdbench_version": __version__,
-        "torch_version": torch.__version__,
-        "python": platform.python_version(),
-        "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "simulated": dataset_is_simulated(dataset),
     }
 
 

@@ -17,6 +17,7 @@ from typing import Any
 
 from lcdbench.errors import WeightsError
 from lcdbench.hashing import weights_hash
+from lcdbench.training import load_torch
 
 #: Folder of the bundled weights (installed as package data).
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
@@ -62,12 +63,7 @@ def load_parts(path: str | Path, parts: tuple[str, ...]) -> dict[str, Any]:
 
     path = Path(path)
     file_hash(path)
-    try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001 - any unreadable file is one clear error
-        raise WeightsError(f"{path}: not a readable weights file ({type(e).__name__}: {e})") from e
-    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
-        raise WeightsError(f"{path}: not an lcdbench BiGAN weights file (format {FORMAT!r} expected)")
+    blob = load_torch(path, FORMAT, "BiGAN weights file")
     out = {}
     for part in parts:
         sd = blob.get(part)

@@ -18,8 +18,6 @@ dropout and no batch norm, so there is no other randomness.
 
 from __future__ import annotations
 
-import csv
-import io
 import logging
 import time
 from dataclasses import asdict, dataclass, field
@@ -31,7 +29,8 @@ import torch
 
 from lcdbench.errors import ConfigError, WeightsError
 from lcdbench.progress import progress
-from lcdbench.storage import atomic_write_bytes
+from lcdbench.training import (check_resumable, data_label, load_torch, resolve_device, save_png, save_torch,
+                               write_history_csv)
 
 from .data import RangeSet, pairs_by_distance
 from .loss import MARGIN, lazy_triplet_loss
@@ -95,15 +94,6 @@ class TrainConfig:
     def lr_at(self, epoch: int) -> float:
         """Learning rate of epoch `epoch` (0-based): StepLR."""
         return float(self.lr * self.lr_gamma ** (epoch // self.lr_step_epochs))
-
-
-def resolve_device(device: str) -> torch.device:
-    """'auto' -> cuda when available, else cpu; 'cuda' without a GPU is a ConfigError."""
-    if device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if device == "cuda" and not torch.cuda.is_available():
-        raise ConfigError("--device cuda asked for, but torch sees no CUDA device")
-    return torch.device(device)
 
 
 class Trainer:
@@ -217,27 +207,15 @@ class Trainer:
     # -- checkpoints ------------------------------------------------------------------------
     def save_checkpoint(self) -> Path:
         """Everything needed to resume (tensors and plain data: loads with weights_only)."""
-        buf = io.BytesIO()
-        torch.save({"format": CHECKPOINT_FORMAT, "config": self.cfg.identity(), "data_hash": self.data.data_hash,
-                    "epoch": self.epoch, "model": self.net.state_dict(), "opt": self.opt.state_dict(),
-                    "gen_state": self.gen.get_state(), "history": self.history, "wall_s": self.wall_s}, buf)
-        path = self.out / CHECKPOINT
-        atomic_write_bytes(path, buf.getvalue())
-        return path
+        return save_torch(self.out / CHECKPOINT, {
+            "format": CHECKPOINT_FORMAT, "config": self.cfg.identity(), "data_hash": self.data.data_hash,
+            "epoch": self.epoch, "model": self.net.state_dict(), "opt": self.opt.state_dict(),
+            "gen_state": self.gen.get_state(), "history": self.history, "wall_s": self.wall_s})
 
     def _load_checkpoint(self) -> None:
         path = self.out / CHECKPOINT
-        try:
-            st = torch.load(path, map_location=self.device, weights_only=True)
-        except Exception as e:  # noqa: BLE001 - any unreadable file is one clear error
-            raise WeightsError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from e
-        if not isinstance(st, dict) or st.get("format") != CHECKPOINT_FORMAT:
-            raise WeightsError(f"{path}: not an lcdbench OverlapTransformer checkpoint")
-        if st["config"] != self.cfg.identity():
-            raise ConfigError(f"{path}: checkpoint was trained with {st['config']}, not {self.cfg.identity()}; "
-                              "use another --out folder or the same options")
-        if st["data_hash"] != self.data.data_hash:
-            raise ConfigError(f"{path}: checkpoint's training data hash {st['data_hash']} differs from {self.data.data_hash}")
+        st = load_torch(path, CHECKPOINT_FORMAT, "OverlapTransformer checkpoint", self.device)
+        check_resumable(path, st, self.cfg.identity(), self.data.data_hash)
         try:
             self.net.load_state_dict(st["model"])
             self.opt.load_state_dict(st["opt"])
@@ -249,24 +227,16 @@ class Trainer:
         log.info("resumed overlaptransformer from %s at epoch %d", path, self.epoch)
 
     def write_curves(self) -> Path:
-        """The per-epoch rows so far as CSV in the out folder."""
-        keys: list[str] = []
-        for row in self.history:
-            keys += [k for k in row if k not in keys]
-        buf = io.StringIO()
-        w = csv.DictWriter(buf, fieldnames=keys)
-        w.writeheader()
-        for row in self.history:
-            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
-        path = self.out / CURVES_CSV
-        atomic_write_bytes(path, buf.getvalue().encode())
-        plot_curves(self.history, self.out / CURVES_PNG)
+        """The per-epoch rows so far as CSV in the out folder, and their figure beside it."""
+        path = write_history_csv(self.history, self.out / CURVES_CSV)
+        plot_curves(self.history, self.out / CURVES_PNG, data_label(self.data.info.get("dataset")))
         return path
 
 
-def plot_curves(history: list[dict[str, float]], path: Path) -> None:
+def plot_curves(history: list[dict[str, float]], path: Path, label: str) -> None:
     """The loss curve (training loss and the fraction of queries with a violated margin, per
-    epoch) and the held-out Recall@1 columns where the rows have them, as a PNG."""
+    epoch) and the held-out Recall@1 columns where the rows have them, as a PNG; `label` names the
+    training data in the title."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -278,7 +248,7 @@ def plot_curves(history: list[dict[str, float]], path: Path) -> None:
     ax = axes[0][0]
     ax.plot(updates, [r["loss"] for r in history], marker=".", label="lazy triplet loss")
     ax.plot(updates, [r["active_queries"] for r in history], marker=".", label="queries with a loss > 0")
-    ax.set_title("overlaptransformer training (SIMULATED training data)")
+    ax.set_title(f"overlaptransformer training ({label})")
     ax.set_xlabel("updates")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
@@ -290,8 +260,4 @@ def plot_curves(history: list[dict[str, float]], path: Path) -> None:
         ax.set_xlabel("updates")
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
+    save_png(fig, path)

@@ -153,37 +153,17 @@ def untrained_control(cfg: Any, heldout: Any, out_dir: Path, device: str) -> dic
 
 def provenance(trainer: Any, data: Any, dataset: str, command: str, t_data: float) -> dict[str, Any]:
     """The metadata of a finished run: what was trained on what, how long, with which versions."""
-    import platform
-    from dataclasses import asdict
-    from datetime import datetime, timezone
-
-    import torch
-
-    from lcdbench import __version__
-    from lcdbench.descriptors.bigan.training_run import dataset_is_simulated
+    from lcdbench.training import run_provenance
 
     from .nets import AUTHORS_UNUSED_PARAMS, Arch, build_network, n_params
 
     authors = n_params(build_network(Arch(), 0))
     return {
         "descriptor": "overlaptransformer",
-        "command": command,
-        "seed": trainer.cfg.seed,
-        "epochs": trainer.epoch,
-        "config": asdict(trainer.cfg),
+        **run_provenance(trainer, data, dataset, command, t_data),
         "objective": OBJECTIVE_NOTE,
         "parameters": {"network": n_params(trainer.net), "authors_used": authors,
                        "authors_module_total": authors + AUTHORS_UNUSED_PARAMS},
-        "training_data": {"hash": data.data_hash, **data.info},
         "training_queries": int(len(trainer.queries)),
         "final": trainer.history[-1] if trainer.history else {},
-        "training_wall_s": round(trainer.wall_s, 1),
-        "data_extraction_s": round(t_data, 1),
-        "device": str(trainer.device),
-        "torch_threads": torch.get_num_threads(),
-        "lcdbench_version": __version__,
-        "torch_version": torch.__version__,
-        "python": platform.python_version(),
-        "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "simulated": dataset_is_simulated(dataset),
     }

@@ -17,6 +17,7 @@ from typing import Any
 
 from lcdbench.errors import ConfigError, WeightsError
 from lcdbench.hashing import weights_hash
+from lcdbench.training import load_torch
 
 #: Folder of the bundled weights (installed as package data).
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
@@ -62,12 +63,7 @@ def load_network(path: str | Path) -> tuple[Any, Any]:
 
     path = Path(path)
     file_hash(path)
-    try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001 - any unreadable file is one clear error
-        raise WeightsError(f"{path}: not a readable weights file ({type(e).__name__}: {e})") from e
-    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
-        raise WeightsError(f"{path}: not an lcdbench OverlapTransformer weights file (format {FORMAT!r} expected)")
+    blob = load_torch(path, FORMAT, "OverlapTransformer weights file")
     try:
         arch = Arch.from_dict(dict(blob.get("arch") or {}))
         proj = Projection(**dict(blob.get("projection") or {}))
