@@ -11,6 +11,7 @@ import csv
 import io
 import logging
 import platform
+import re
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -30,6 +31,26 @@ def resolve_device(device: str) -> Any:
     if device == "cuda" and not torch.cuda.is_available():
         raise ConfigError("--device cuda asked for, but torch sees no CUDA device")
     return torch.device(device)
+
+
+def parse_sequences(text: str) -> list[str]:
+    """'01-08' -> ['01', ..., '08']; '01,03' -> ['01', '03']; ranges keep the digit width."""
+    out: list[str] = []
+    for part in (p.strip() for p in text.split(",")):
+        if not part:
+            continue
+        m = re.fullmatch(r"(\d+)-(\d+)", part)
+        if m:
+            a, b = int(m.group(1)), int(m.group(2))
+            if b < a:
+                raise ConfigError(f"bad sequence range {part!r}")
+            width = len(m.group(1))
+            out += [str(i).zfill(width) for i in range(a, b + 1)]
+        else:
+            out.append(part)
+    if not out:
+        raise ConfigError(f"no sequences in {text!r}")
+    return out
 
 
 def dataset_is_simulated(spec: str | None) -> bool | None:

@@ -397,7 +397,8 @@ def test_heldout_metrics_match_an_independent_recomputation():
 
 # -- training data helpers --------------------------------------------------------------------
 def test_parse_sequences_and_augmentation():
-    from lcdbench.descriptors.bigan.data import AUG_HEADING_RAD, AUG_TRANSLATION_M, augmented_viewpoints, parse_sequences
+    from lcdbench.descriptors.bigan.data import AUG_HEADING_RAD, AUG_TRANSLATION_M, augmented_viewpoints
+    from lcdbench.training import parse_sequences
 
     assert parse_sequences("01-08") == ["01", "02", "03", "04", "05", "06", "07", "08"]
     assert parse_sequences("01,03") == ["01", "03"]

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import logging
-import re
 from pathlib import Path
 
 import numpy as np
@@ -84,26 +83,6 @@ def numpy_sums() -> dict[str, str]:
     probe = np.array([x.sum(), x[:-3].reshape(1000, 1000).sum(axis=1).sum(), x.std(), x[: 1 << 16].std()],
                      np.float32)
     return {"version": np.__version__, "float32_sums": bytes_digest(probe.tobytes())}
-
-
-def parse_sequences(text: str) -> list[str]:
-    """'01-08' -> ['01', ..., '08']; '01,03' -> ['01', '03']; ranges keep the digit width."""
-    out: list[str] = []
-    for part in (p.strip() for p in text.split(",")):
-        if not part:
-            continue
-        m = re.fullmatch(r"(\d+)-(\d+)", part)
-        if m:
-            a, b = int(m.group(1)), int(m.group(2))
-            if b < a:
-                raise ConfigError(f"bad sequence range {part!r}")
-            width = len(m.group(1))
-            out += [str(i).zfill(width) for i in range(a, b + 1)]
-        else:
-            out.append(part)
-    if not out:
-        raise ConfigError(f"no sequences in {text!r}")
-    return out
 
 
 def augmented_viewpoints(xy_yaw: np.ndarray, sequence: str, seed: int, copy: int = 0) -> np.ndarray:

@@ -50,6 +50,8 @@ def run_training(
 
     import torch
 
+    from lcdbench.training import parse_sequences
+
     from . import data as bigan_data
     from .training import CURVES_CSV, CURVES_PNG, Trainer, TrainConfig
     from .weights import export_weights
@@ -63,7 +65,7 @@ def run_training(
         data = bigan_data.load_training_snapshot(data_file)
         dataset, seqs = data.info.get("dataset", dataset), list(data.info.get("sequences", []))
     else:
-        seqs = bigan_data.parse_sequences(sequences)
+        seqs = parse_sequences(sequences)
         data = bigan_data.load_training_set(dataset, seqs, seed=seed, augment=augment, max_samples=max_samples)
         bigan_data.save_training_set(data, out_dir / "train_data.npz")
     t_data = time.perf_counter() - t_start

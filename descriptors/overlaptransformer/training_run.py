@@ -46,7 +46,7 @@ def run_training(
 
     import torch
 
-    from lcdbench.descriptors.bigan.data import parse_sequences
+    from lcdbench.training import parse_sequences
 
     from . import data as ot_data
     from .heldout import heldout_quality
